@@ -1,0 +1,189 @@
+"""The Eq. 3 least-squares problem with its break points profiled out.
+
+For fixed (s1, s2) every other parameter (J, P, C1, Fc, K1, K2, K3) enters
+linearly, so the cost of a break-point pair is that of an exact linear
+solve. Sorting the samples by position once lets prefix sums give the normal
+equations of any pair in O(1), so the whole (s1, s2) plane can be searched on
+a grid and refined without a starting guess: the result never depends on a
+hand-picked start, which is where a joint nonlinear fit of all nine
+parameters goes wrong (its cost has kinks at s1 and s2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Order of the linear parameters in every solution vector.
+LINEAR_NAMES = ("J", "P", "C1", "Fc", "K1", "K2", "K3")
+
+
+@dataclass
+class Solution:
+    s1: float
+    s2: float
+    theta: np.ndarray  # LINEAR_NAMES order
+    cost: float        # weighted residual sum of squares
+
+    def as_dict(self) -> dict:
+        d = dict(zip(LINEAR_NAMES, map(float, self.theta)))
+        d.update(s1=float(self.s1), s2=float(self.s2))
+        return d
+
+
+class BreakpointProblem:
+    """Weighted least squares for  load = J*qdd + P + C1*qd + Fc*sign(qd) + F_nl(q; s1, s2).
+
+    ``fixed_J``: subtract a known inertia instead of fitting it (its entry in
+    the solution is then that value).
+    """
+
+    def __init__(self, q, qd, qdd, load, weights=None, *, fixed_J=None, min_count=None):
+        q = np.asarray(q, float)
+        order = np.argsort(q, kind="stable")
+        self.order = order
+        self.x = q[order]
+        self.fixed_J = fixed_J
+        y = np.asarray(load, float)
+        if fixed_J is not None:
+            y = y - fixed_J * np.asarray(qdd, float)
+        self.G = np.column_stack([np.asarray(qdd, float), np.ones_like(q), np.asarray(qd, float),
+                                  np.sign(qd)])[order]
+        self.y = y[order]
+        n = len(q)
+        self.min_count = min_count if min_count is not None else max(20, int(0.003 * n))
+        self.set_weights(weights)
+
+    def set_weights(self, weights):
+        """(Re)build the prefix sums for per-sample weights (original order)."""
+        w = np.ones(len(self.x)) if weights is None else np.asarray(weights, float)[self.order]
+        self.w = w
+        x, G, y = self.x, self.G, self.y
+        wx = w * x
+        cols = [w, wx, wx * x]
+        cols += [w[:, None] * G, wx[:, None] * G]
+        cols += [w * y, wx * y]
+        flat = np.column_stack([cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6]])
+        self.P = np.vstack([np.zeros(flat.shape[1]), np.cumsum(flat, axis=0)])
+        self.GtG = (G * w[:, None]).T @ G
+        self.Gty = (G * w[:, None]).T @ y
+        self.yty = float(np.sum(w * y * y))
+        self.count = np.concatenate([[0], np.cumsum(w > 0)])
+
+    # Column offsets into the prefix table.
+    _W, _WX, _WXX, _G, _XG, _Y, _XY = 0, 1, 2, 3, 7, 11, 12
+
+    def _normal_equations(self, s1, s2):
+        s1 = np.atleast_1d(np.asarray(s1, float))
+        s2 = np.atleast_1d(np.asarray(s2, float))
+        i1 = np.searchsorted(self.x, s1)
+        i2 = np.searchsorted(self.x, s2)
+        P = self.P
+        T = P[-1]
+        Lf = P[i1]
+        Mf = P[i2] - P[i1]
+        Rf = T - P[i2]
+        d = s2 - s1
+        g = slice(self._G, self._G + 4)
+        xg = slice(self._XG, self._XG + 4)
+        c1 = s1[:, None]
+        c2 = s2[:, None]
+        AG = Lf[:, xg] - c1 * Lf[:, g]
+        BG = (Mf[:, xg] - c1 * Mf[:, g]) + d[:, None] * Rf[:, g]
+        CG = Rf[:, xg] - c2 * Rf[:, g]
+        W, WX, WXX, Y, XY = self._W, self._WX, self._WXX, self._Y, self._XY
+        AA = Lf[:, WXX] - 2 * s1 * Lf[:, WX] + s1 ** 2 * Lf[:, W]
+        BB = Mf[:, WXX] - 2 * s1 * Mf[:, WX] + s1 ** 2 * Mf[:, W] + d ** 2 * Rf[:, W]
+        CC = Rf[:, WXX] - 2 * s2 * Rf[:, WX] + s2 ** 2 * Rf[:, W]
+        BC = d * (Rf[:, WX] - s2 * Rf[:, W])
+        Ay = Lf[:, XY] - s1 * Lf[:, Y]
+        By = (Mf[:, XY] - s1 * Mf[:, Y]) + d * Rf[:, Y]
+        Cy = Rf[:, XY] - s2 * Rf[:, Y]
+        m = len(s1)
+        A = np.zeros((m, 7, 7))
+        A[:, :4, :4] = self.GtG
+        A[:, :4, 4] = AG
+        A[:, :4, 5] = BG
+        A[:, :4, 6] = CG
+        A[:, 4, :4] = AG
+        A[:, 5, :4] = BG
+        A[:, 6, :4] = CG
+        A[:, 4, 4] = AA
+        A[:, 5, 5] = BB
+        A[:, 6, 6] = CC
+        A[:, 5, 6] = A[:, 6, 5] = BC
+        b = np.zeros((m, 7))
+        b[:, :4] = self.Gty
+        b[:, 4], b[:, 5], b[:, 6] = Ay, By, Cy
+        cnt = self.count
+        n_tot = cnt[-1]
+        ok = ((cnt[i1] >= self.min_count) & (cnt[i2] - cnt[i1] >= self.min_count)
+              & (n_tot - cnt[i2] >= self.min_count) & (s2 > s1))
+        return A, b, ok
+
+    def _solve(self, A, b):
+        if self.fixed_J is not None:
+            A = A[:, 1:, 1:]
+            b = b[:, 1:]
+        dg = np.sqrt(np.maximum(np.einsum("kii->ki", A), 1e-300))
+        An = A / dg[:, :, None] / dg[:, None, :]
+        bn = b / dg
+        # A tiny ridge keeps numerically degenerate pairs from blowing up;
+        # they are rejected by cost anyway.
+        An = An + 1e-12 * np.eye(An.shape[1])
+        z = np.linalg.solve(An, bn[..., None])[..., 0]
+        theta = z / dg
+        cost = self.yty - np.einsum("ki,ki->k", theta, b)
+        if self.fixed_J is not None:
+            theta = np.column_stack([np.full(len(theta), self.fixed_J), theta])
+        return theta, cost
+
+    def costs(self, s1, s2):
+        """Profiled cost for each pair (inf where a region holds too few samples)."""
+        A, b, ok = self._normal_equations(s1, s2)
+        cost = np.full(len(ok), np.inf)
+        if ok.any():
+            _, c = self._solve(A[ok], b[ok])
+            cost[ok] = c
+        return cost
+
+    def solve(self, s1, s2) -> Solution:
+        A, b, ok = self._normal_equations(s1, s2)
+        theta, cost = self._solve(A, b)
+        return Solution(float(s1), float(s2), theta[0], float(cost[0]))
+
+    def search(self, *, n_grid=120, refine=4, window=None, lo_q=0.002, hi_q=0.998) -> Solution:
+        """Global grid over s1 < s2, then successive local refinements.
+
+        ``window = (s1, s2, half_width)`` restricts the search to a square
+        around a known solution (used by the bootstrap).
+        """
+        if window is None:
+            pos = self.w > 0
+            xlo, xhi = np.quantile(self.x[pos], [lo_q, hi_q])
+            g = np.linspace(xlo, xhi, n_grid)
+            S1, S2 = np.meshgrid(g, g, indexing="ij")
+            sel = S1 < S2
+            s1c, s2c = S1[sel], S2[sel]
+            step = g[1] - g[0]
+        else:
+            c1, c2, hw = window
+            g = np.linspace(-hw, hw, 25)
+            S1, S2 = np.meshgrid(c1 + g, c2 + g, indexing="ij")
+            s1c, s2c = S1.ravel(), S2.ravel()
+            step = g[1] - g[0]
+        cost = self.costs(s1c, s2c)
+        if not np.isfinite(cost).any():
+            raise ValueError("no break-point pair leaves enough samples in all three stiffness regions")
+        k = int(np.argmin(cost))
+        b1, b2 = s1c[k], s2c[k]
+        for _ in range(refine):
+            g = np.linspace(-1.5 * step, 1.5 * step, 15)
+            S1, S2 = np.meshgrid(b1 + g, b2 + g, indexing="ij")
+            s1c, s2c = S1.ravel(), S2.ravel()
+            cost = self.costs(s1c, s2c)
+            k = int(np.argmin(cost))
+            b1, b2 = s1c[k], s2c[k]
+            step = g[1] - g[0]
+        return self.solve(b1, b2)
