@@ -39,7 +39,8 @@ class BreakpointProblem:
     the solution is then that value).
     """
 
-    def __init__(self, q, qd, qdd, load, weights=None, *, fixed_J=None, min_count=None):
+    def __init__(self, q, qd, qdd, load, weights=None, *, fixed_J=None, min_count=None,
+                 noise=None):
         q = np.asarray(q, float)
         order = np.argsort(q, kind="stable")
         self.order = order
@@ -53,6 +54,12 @@ class BreakpointProblem:
         self.y = y[order]
         n = len(q)
         self.min_count = min_count if min_count is not None else max(20, int(0.003 * n))
+        # Per-sample noise (co)variances of the regressors, for bias
+        # compensation: keys qdd, qd, q, q_qdd.
+        z = np.zeros(n)
+        nz = noise or {}
+        self.noise = np.column_stack([np.broadcast_to(np.asarray(nz.get(k, z), float), (n,))
+                                      for k in ("qdd", "qd", "q", "q_qdd")])[order]
         self.set_weights(weights)
 
     def set_weights(self, weights):
@@ -64,15 +71,19 @@ class BreakpointProblem:
         cols = [w, wx, wx * x]
         cols += [w[:, None] * G, wx[:, None] * G]
         cols += [w * y, wx * y]
-        flat = np.column_stack([cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6]])
+        flat = np.column_stack([cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6],
+                                w[:, None] * self.noise])
         self.P = np.vstack([np.zeros(flat.shape[1]), np.cumsum(flat, axis=0)])
         self.GtG = (G * w[:, None]).T @ G
+        nsum = w @ self.noise
+        self.GtG[0, 0] -= nsum[0]
+        self.GtG[2, 2] -= nsum[1]
         self.Gty = (G * w[:, None]).T @ y
         self.yty = float(np.sum(w * y * y))
         self.count = np.concatenate([[0], np.cumsum(w > 0)])
 
     # Column offsets into the prefix table.
-    _W, _WX, _WXX, _G, _XG, _Y, _XY = 0, 1, 2, 3, 7, 11, 12
+    _W, _WX, _WXX, _G, _XG, _Y, _XY, _NQ, _NQA = 0, 1, 2, 3, 7, 11, 12, 15, 16
 
     def _normal_equations(self, s1, s2):
         s1 = np.atleast_1d(np.asarray(s1, float))
@@ -113,6 +124,14 @@ class BreakpointProblem:
         A[:, 5, 5] = BB
         A[:, 6, 6] = CC
         A[:, 5, 6] = A[:, 6, 5] = BC
+        # Bias compensation for position noise: each stiffness column carries
+        # the position noise in its own region, correlated with the
+        # acceleration noise when both come from one sensor.
+        NQ, NQA = self._NQ, self._NQA
+        for col, part in ((4, Lf), (5, Mf), (6, Rf)):
+            A[:, col, col] -= part[:, NQ]
+            A[:, 0, col] -= part[:, NQA]
+            A[:, col, 0] -= part[:, NQA]
         b = np.zeros((m, 7))
         b[:, :4] = self.Gty
         b[:, 4], b[:, 5], b[:, 6] = Ay, By, Cy

@@ -100,41 +100,36 @@ def simulate_hinge(
         return P + scale * e + k3 * x * x * x
 
     # The loop is plain floats on purpose: numpy scalars are ~10x slower here.
+    # Kinematics are kept exactly discrete-consistent (x' = v, v' = a as the
+    # semi-implicit Euler steps them), so an integrated acceleration gives
+    # back the velocity and position, as a real accelerometer's would.
     for i in range(n_int):
         scale = 1.0 + drift_rate * i
-        mi = m[i]
-        drive = mi - elastic(x, scale)
+        drive = m[i] - elastic(x, scale)
+        th[i], om[i], st[i] = x, v, stuck
         if stuck:
             if drive > Fc or drive < -Fc:
                 stuck = False
                 a = (drive - (Fc if drive > 0 else -Fc)) / J
             else:
-                a = 0.0
+                al[i] = 0.0
+                continue
         else:
             fr = Fc if v > 0 else -Fc
             a = (drive - C1 * v - c2 * v * abs(v) - fr) / J
-        th[i], om[i], al[i], st[i] = x, v, a, stuck
-        if stuck:
-            continue
         v_new = v + h * a
         if v != 0.0 and (v_new > 0) != (v > 0):
             # Velocity reversal inside the step: stop there, then either stick
             # or slip the other way for the rest of the step.
             frac = v / (v - v_new)
-            x += v * frac * h * 0.5
             if -Fc <= drive <= Fc:
-                v = 0.0
+                v_new = 0.0
                 stuck = True
             else:
-                a2 = (drive - (Fc if drive > 0 else -Fc)) / J
-                v = a2 * (1.0 - frac) * h
-                x += v * (1.0 - frac) * h * 0.5
-        elif v == 0.0:
-            v = v_new
-            x += v * h
-        else:
-            v = v_new
-            x += v * h
+                v_new = (drive - (Fc if drive > 0 else -Fc)) / J * (1.0 - frac) * h
+        al[i] = (v_new - v) / h
+        v = v_new
+        x += h * v
 
     if internal:
         sel = slice(None)

@@ -26,8 +26,12 @@ PAPER_LEVELS_NM = tuple(np.round(np.geomspace(0.8, 6.0, 8), 3))
 class SensorChain:
     """What stands between the physics and the samples in the file.
 
-    noise_frac: white noise std as a fraction of each channel's RMS over the
-        whole recording (a fixed noise floor, so small levels are noisier).
+    noise_frac: white noise std as a fraction of each channel's RMS.
+    noise_reference: "segment" takes that RMS per recorded segment (the
+        signal-to-noise ratio a test engineer gets by ranging each channel
+        for each dwell; rests get the floor of the quietest segment);
+        "record" takes it over the whole recording (one fixed floor, so
+        small levels and, for acceleration, low frequencies are noisier).
     aa_cutoff_frac: anti-alias cutoff as a fraction of the output sample rate,
         a linear-phase FIR applied to every channel alike (as a sigma-delta
         digitizer does).
@@ -37,6 +41,7 @@ class SensorChain:
     """
 
     noise_frac: float = 0.01
+    noise_reference: str = "segment"
     aa_cutoff_frac: float = 0.45
     adc_bits: int = 24
     range_margin: float = 1.25
@@ -44,9 +49,12 @@ class SensorChain:
 
 
 def stepped_sine_moment(frequencies_hz, levels, sample_rate_hz, *, cycles=None,
-                        min_duration_s=1.0, settle_s=0.3, rest_s=0.2, order=None):
-    """The drive of a stepped-sine test: per (frequency, level) a settle part,
-    a recorded part of whole cycles and a rest of zero moment.
+                        min_duration_s=1.0, settle_s=0.3, rest_s=0.2, order=None,
+                        min_cycles=8, settle_cycles=3):
+    """The drive of a stepped-sine test: per (frequency, level) a settle part
+    (at least ``settle_s`` and ``settle_cycles``: a hinge with friction walks
+    to its steady mean position over a few cycles), a recorded part of whole
+    cycles and a rest of zero moment.
 
     Returns (moment, labels, plan) where labels holds the segment index per
     sample (-1 outside recorded parts) and plan lists
@@ -61,8 +69,8 @@ def stepped_sine_moment(frequencies_hz, levels, sample_rate_hz, *, cycles=None,
     n0 = 0
     for k in idx:
         f, a = combos[k]
-        n_cyc = cycles if cycles is not None else max(4, int(np.ceil(min_duration_s * f)))
-        n_settle = int(round(settle_s * fs))
+        n_cyc = cycles if cycles is not None else max(min_cycles, int(np.ceil(min_duration_s * f)))
+        n_settle = int(round(max(settle_s, settle_cycles / f) * fs))
         n_rec = int(round(n_cyc / f * fs))
         n_rest = int(round(rest_s * fs))
         t = np.arange(n_settle + n_rec) / fs
@@ -162,7 +170,7 @@ def make_stepped_sine(
         if d:
             n = np.arange(len(x))
             x = np.interp(n - d * fs, n, x)
-        x = x + rng.normal(0.0, chain.noise_frac * np.sqrt(np.mean(x ** 2)), len(x))
+        x = x + rng.normal(0.0, 1.0, len(x)) * _noise_std(x, labels, chain)
         rng_v = chain.range_margin * np.max(np.abs(x))
         lsb = 2 * rng_v / 2 ** chain.adc_bits
         out[name] = np.clip(np.round(x / lsb) * lsb, -rng_v, rng_v)
@@ -187,6 +195,22 @@ def make_stepped_sine(
             "noise_frac": chain.noise_frac, "sample_rate_hz": fs}
     return Recording(source=source, sample_rate_hz=fs, channels=out, segments=segs,
                      metadata=meta, arm_length_m=L)
+
+
+def _noise_std(x, labels, chain):
+    """Per-sample noise std for one channel (see SensorChain.noise_reference)."""
+    if chain.noise_reference == "record":
+        return chain.noise_frac * np.sqrt(np.mean(x ** 2))
+    if chain.noise_reference != "segment":
+        raise ValueError(f"noise_reference must be 'segment' or 'record', got {chain.noise_reference!r}")
+    std = np.empty(len(x))
+    floor = np.inf
+    for k in np.unique(labels[labels >= 0]):
+        m = labels == k
+        std[m] = chain.noise_frac * np.sqrt(np.mean(x[m] ** 2))
+        floor = min(floor, std[m][0])
+    std[labels < 0] = floor
+    return std
 
 
 def _map_name(name, translational):
