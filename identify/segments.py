@@ -90,8 +90,24 @@ def detect_segments(force, fs: float, *, rest_frac: float = 0.05,
     # Clean short flickers of activity or rest (shorter than two envelope windows).
     active = _remove_short_runs(active, 2 * env_win)
     segments = []
+    min_len = max(int(0.1 * fs), 16)
     for first, last in _runs(active):
-        for f2, l2 in _split_steps(x[first:last + 1], fs, step_frac):
+        # The smoothed envelope blurs the edges by half a window: move them to
+        # the first and last samples that really carry the drive.
+        strong = np.flatnonzero(np.abs(x[first:last + 1]) > 0.3 * np.max(np.abs(x[first:last + 1])))
+        first, last = first + strong[0], first + strong[-1]
+        pieces = _split_steps(x[first:last + 1], fs, step_frac)
+        # Short pieces are transients: at the end of a stretch the decay after
+        # the drive stops (dropped), elsewhere a level change settling
+        # (merged into the piece that follows).
+        while len(pieces) > 1 and pieces[-1][1] - pieces[-1][0] < min_len:
+            pieces.pop()
+        merged = []
+        for a, b in pieces:
+            if merged and merged[-1][1] - merged[-1][0] < min_len:
+                a = merged.pop()[0]
+            merged.append((a, b))
+        for f2, l2 in merged:
             segments.append((first + f2, first + l2))
     out, prev = [], 0
     for i, (a, b) in enumerate(segments):

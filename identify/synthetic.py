@@ -181,15 +181,14 @@ def make_stepped_sine(
         segments.append(Segment(index=k, kind="sine", first=first, last=last,
                                 frequency_hz=f, target_level=a, achieved_level=a,
                                 level_units="N*m"))
-    # Rests: every stretch between recorded parts.
+    # Rests: the stretches of zero drive after each recorded part (settling
+    # parts are driven, so they belong to no segment).
     rests = []
-    prev = 0
+    n_rest = int(round(rest_s * fs))
     for s in segments:
-        if s.first > prev:
-            rests.append(Segment(index=-1, kind="rest", first=prev, last=s.first - 1))
-        prev = s.last + 1
-    if prev < n_tot:
-        rests.append(Segment(index=-1, kind="rest", first=prev, last=n_tot - 1))
+        if n_rest and s.last + 1 < n_tot:
+            rests.append(Segment(index=-1, kind="rest", first=s.last + 1,
+                                 last=min(s.last + n_rest, n_tot - 1)))
     segs = sorted(segments + rests, key=lambda s: s.first)
     meta = {"generator": "identify.synthetic.make_stepped_sine", "seed": seed,
             "noise_frac": chain.noise_frac, "sample_rate_hz": fs}

@@ -1,0 +1,114 @@
+"""``identify``: hinge models from stored shaker runs.
+
+    identify fit RECORDING [--json OUT] [--plots DIR]
+    identify map RECORDING --out DIR
+
+Exit status: 0 done; 2 bad input (one line on stderr naming the file and the
+problem); 1 an unexpected internal error (one line; IDENTIFY_DEBUG=1 shows
+the traceback); 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from .errors import RecordingError
+
+
+def _add_input(p):
+    p.add_argument("recording", help="a run file (.h5), CSV interchange file (.csv) or MATLAB file (.mat)")
+    p.add_argument("--channels", metavar="MAP",
+                   help="for .mat files: quantity=VAR[unit],... e.g. force=V1[N],displacement=V2[m]")
+    p.add_argument("--sample-rate", type=float, metavar="HZ", help="sample rate when the file has no time base")
+    p.add_argument("--arm-length", type=float, metavar="M",
+                   help="arm from hinge axis to the tip sensors [m]; overrides the file's")
+    p.add_argument("--run", help="run name inside a run file with several runs")
+
+
+def _load(args):
+    from .load import load_recording
+    return load_recording(args.recording, channel_map=args.channels, run=args.run,
+                          sample_rate_hz=args.sample_rate, arm_length_m=args.arm_length)
+
+
+def _atomic_write_text(path: Path, text: str):
+    """Write through a temporary name so a crash never leaves a half file
+    under the real name."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def cmd_fit(args) -> int:
+    from .fit import fit_recording
+    from .table import format_table
+    rec = _load(args)
+    report = fit_recording(rec, n_boot=args.bootstrap, seed=args.seed)
+    print(format_table(report))
+    if args.json:
+        _atomic_write_text(Path(args.json), json.dumps(report.as_json(), indent=2) + "\n")
+        print(f"wrote {args.json}")
+    if args.model_out:
+        model = {"model": "hinge_eq3", "units": report.units, "parameters": report.average,
+                 "source": report.source}
+        _atomic_write_text(Path(args.model_out), json.dumps(model, indent=2) + "\n")
+        print(f"wrote {args.model_out}")
+    if args.plots:
+        from .plots import fit_figures
+        for p in fit_figures(rec, report, Path(args.plots)):
+            print(f"wrote {p}")
+    return 0
+
+
+def cmd_map(args) -> int:
+    from .forcestate import write_map
+    rec = _load(args)
+    for p in write_map(rec, Path(args.out)):
+        print(f"wrote {p}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="identify", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("fit", help="fit Eq. 3 per excitation frequency (Table 1)")
+    _add_input(p)
+    p.add_argument("--json", metavar="OUT", help="write the results as JSON")
+    p.add_argument("--plots", metavar="DIR", help="write measured-against-fitted figures (Fig. 5)")
+    p.add_argument("--model-out", metavar="MODEL.json", help="write the average hinge as a model file")
+    p.add_argument("--bootstrap", type=int, default=100, metavar="N",
+                   help="block-bootstrap replicates for the uncertainties (default 100; 0 = none)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    p.set_defaults(func=cmd_fit)
+    p = sub.add_parser("map", help="force-state map (Fig. 4) and its sections")
+    _add_input(p)
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the PNG figures and gridded data")
+    p.set_defaults(func=cmd_map)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except RecordingError as e:
+        print(f"identify: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("identify: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # a bug, not bad input: say so on one line
+        if os.environ.get("IDENTIFY_DEBUG"):
+            raise
+        print(f"identify: internal error: {type(e).__name__}: {e} "
+              "(set IDENTIFY_DEBUG=1 for the traceback)", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
