@@ -17,6 +17,12 @@ def _cell(name, value):
     return _FMT[name].format(value)
 
 
+def _se(value):
+    if value is None or not math.isfinite(value):
+        return "-"
+    return f"{value:.2g}"
+
+
 def format_table(report) -> str:
     units = report.units
     head = ["Frequency, Hz"] + [f"{n}, {units[n]}" for n in PARAMETER_NAMES] + ["NRMSE"]
@@ -24,12 +30,12 @@ def format_table(report) -> str:
     for r in report.per_frequency:
         rows.append([f"{r.frequency_hz:.3f}"] + [_cell(n, r.params[n]) for n in PARAMETER_NAMES]
                     + [f"{100 * r.nrmse:.2f} %"])
-        rows.append(["  +/- (1 s.e.)"] + [_cell(n, r.stderr.get(n)) for n in PARAMETER_NAMES] + [""])
+        rows.append(["  +/- (1 s.e.)"] + [_se(r.stderr.get(n)) for n in PARAMETER_NAMES] + [""])
     rows.append(["Average"] + [_cell(n, report.average[n]) for n in PARAMETER_NAMES] + [""])
-    rows.append(["  +/- (1 s.e.)"] + [_cell(n, report.average_stderr.get(n)) for n in PARAMETER_NAMES] + [""])
+    rows.append(["  +/- (1 s.e.)"] + [_se(report.average_stderr.get(n)) for n in PARAMETER_NAMES] + [""])
     a = report.all_sine
     rows.append(["All sine"] + [_cell(n, a.params[n]) for n in PARAMETER_NAMES] + [f"{100 * a.nrmse:.2f} %"])
-    rows.append(["  +/- (1 s.e.)"] + [_cell(n, a.stderr.get(n)) for n in PARAMETER_NAMES] + [""])
+    rows.append(["  +/- (1 s.e.)"] + [_se(a.stderr.get(n)) for n in PARAMETER_NAMES] + [""])
     width = [max(len(str(x)) for x in col) for col in zip(head, *rows)]
     line = lambda cells: "  ".join(str(c).rjust(w) for c, w in zip(cells, width))
     out = [f"Estimated parameters of the nonlinear hinge ({report.source})", line(head),
