@@ -1,0 +1,120 @@
+"""``rigctl`` command line.
+
+Subcommands register themselves in :data:`COMMANDS` through
+:func:`command`: each is a function ``(args) -> int`` plus a function that
+adds its options to an ``argparse`` sub-parser.  To add one::
+
+    def _add_run(p):
+        p.add_argument("plan")
+
+    @command("run", "run a test plan", _add_run)
+    def cmd_run(args) -> int:
+        ...
+        return 0
+
+Errors the user can fix (a bad config file, an unknown key) are printed as
+one line, ``rigctl: <message>``, and the exit status is 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from typing import Callable
+
+COMMANDS: dict[str, tuple[str, Callable, Callable]] = {}
+
+
+class UsageError(Exception):
+    """A problem the user can fix: printed as one line, exit status 2."""
+
+
+def command(name: str, help: str, add_arguments: Callable[[argparse.ArgumentParser], None]):
+    def deco(fn):
+        COMMANDS[name] = (help, add_arguments, fn)
+        return fn
+    return deco
+
+
+# ---------------------------------------------------------------------------
+# rigctl sim
+# ---------------------------------------------------------------------------
+
+def _add_sim(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE",
+                   help="simulator config (TOML): rig physics keys, [sim] and [faults.*]")
+    p.add_argument("--fast", action="store_true",
+                   help="run faster than real time (a fetch computes samples on demand)")
+
+
+@command("sim", "serve the simulated instruments until Ctrl-C", _add_sim)
+def cmd_sim(args) -> int:
+    from .sim.rig import SimConfigError, SimulatedRig, load_sim_config
+
+    try:
+        cfg = load_sim_config(args.config)
+    except SimConfigError as exc:
+        raise UsageError(str(exc)) from None
+    from .sim.faults import FaultConfigError
+
+    try:
+        rig = SimulatedRig(cfg.rig, fast=bool(args.fast or cfg.sim.fast), faults=cfg.faults,
+                           options=cfg.sim)
+    except FaultConfigError as exc:
+        raise UsageError(f"{args.config or 'config'}: {exc}") from None
+    stop = threading.Event()
+
+    def _on_signal(signum, frame):
+        stop.set()
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        try:
+            rig.start()
+        except OSError as exc:
+            raise UsageError(f"cannot start the simulated instruments: {exc}") from None
+        for name, resource in rig.resources().items():
+            print(f"{name}: {resource}")
+        print(f"# {'fast' if rig.fast else 'real-time'} simulation running; Ctrl-C stops it",
+              file=sys.stderr)
+        sys.stdout.flush()
+        while not stop.wait(0.2):
+            pass
+    finally:
+        rig.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    print("# simulated instruments stopped", file=sys.stderr)
+    return 0
+
+
+# ---------------------------------------------------------------------------
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rigctl",
+                                     description="Shaker rig control for the fin hinge test.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name, (help_, add_arguments, fn) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        add_arguments(p)
+        p.set_defaults(func=fn)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except UsageError as exc:
+        print(f"rigctl: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
