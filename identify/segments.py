@@ -51,8 +51,12 @@ def harmonic_share(x, fs: float, f0: float, n_harmonics: int = 10) -> float:
             break
         cols += [np.sin(2 * np.pi * h * f0 * t), np.cos(2 * np.pi * h * f0 * t)]
     X = np.column_stack(cols)
-    r = x - X @ np.linalg.lstsq(X, x, rcond=None)[0]
-    return float(1.0 - (r @ r) / max(x @ x, 1e-300))
+    # Normal equations: the harmonics are nearly orthogonal over whole
+    # cycles, so this is well conditioned and far faster than lstsq.
+    b = X.T @ x
+    coef = np.linalg.solve(X.T @ X + 1e-12 * np.eye(X.shape[1]), b)
+    explained = coef @ b
+    return float(explained / max(x @ x, 1e-300))
 
 
 def classify(x, fs: float) -> tuple[str, float]:
@@ -145,6 +149,10 @@ def _split_steps(x, fs, step_frac):
         return [(0, n - 1)]
     # Per cycle (between upward zero crossings): period and RMS amplitude.
     per = np.diff(up).astype(float)
+    # Steps only mean something for periodic excitation: a random or swept
+    # drive has no steady cycle to compare, so its stretch stays whole.
+    if np.median(np.abs(per - np.median(per))) > 0.1 * np.median(per):
+        return [(0, n - 1)]
     amp = np.array([np.sqrt(np.mean(xc[a:b] ** 2)) for a, b in zip(up[:-1], up[1:])])
     med_per = signal.medfilt(per, 5)
     med_amp = signal.medfilt(amp, 5)

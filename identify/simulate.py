@@ -29,13 +29,26 @@ class ExtraTerms:
 
     k3: cubic stiffness [N*m/rad^3], moment k3*theta^3 (hardening if > 0).
     c2: quadratic damping [N*m*s^2/rad^2], moment c2*theta'*|theta'|.
-    stiffness_change: relative change of K1, K2, K3 from the first to the
-        last sample (linear in time), e.g. 0.06 for +6 %.
+    stiffness_change: relative change of K1, K2, K3 over ``drift_duration_s``
+        (linear in time from t = 0), e.g. 0.06 for +6 %; with a zero duration,
+        over the simulated span.
+    hysteresis_moment, hysteresis_stiffness: a Dahl element in parallel,
+        moment Fh*z with dz/dtheta = (kh/Fh)*(1 - z*sign(theta')): elastic
+        with stiffness kh for small motions, saturating at +-Fh [N*m, N*m/rad].
+    mode_frequency_hz, mode_inertia, mode_damping_ratio: a flexible wing
+        mode, a modal inertia [kg*m^2] carried by the fin through a spring
+        tuned to that frequency; at low frequency it only adds inertia.
     """
 
     k3: float = 0.0
     c2: float = 0.0
     stiffness_change: float = 0.0
+    drift_duration_s: float = 0.0
+    hysteresis_moment: float = 0.0
+    hysteresis_stiffness: float = 0.0
+    mode_frequency_hz: float = 0.0
+    mode_inertia: float = 0.0
+    mode_damping_ratio: float = 0.02
 
 
 @dataclass
@@ -57,13 +70,15 @@ def simulate_hinge(
     theta_dot0: float = 0.0,
     extra: ExtraTerms | None = None,
     internal: bool = False,
+    t0_s: float = 0.0,
 ) -> SimResult:
     """Simulate the hinge driven by ``moment`` [N*m] sampled at ``sample_rate_hz``.
 
     The moment is interpolated linearly between samples. With
     ``internal=True`` the result is returned at the internal rate
     (``oversample * sample_rate_hz``), which lets a caller apply its own
-    anti-alias filter before decimating, as a digitizer would.
+    anti-alias filter before decimating, as a digitizer would. ``t0_s`` is
+    the time of the first sample, for a drift that spans several calls.
     """
     if params.J <= 0:
         raise ValueError(f"simulate_hinge needs an inertia J > 0, got {params.J}")
@@ -81,7 +96,19 @@ def simulate_hinge(
     s1, s2 = params.s1, params.s2
     K1, K2, K3 = params.K1, params.K2, params.K3
     k3, c2 = ex.k3, ex.c2
-    drift_rate = ex.stiffness_change / max(n_int - 1, 1)
+    if ex.drift_duration_s > 0:
+        drift_rate = ex.stiffness_change * h / ex.drift_duration_s
+        drift0 = ex.stiffness_change * t0_s / ex.drift_duration_s
+    else:
+        drift_rate = ex.stiffness_change / max(n_int - 1, 1)
+        drift0 = 0.0
+    Fh = ex.hysteresis_moment
+    rh = ex.hysteresis_stiffness / Fh if Fh > 0 else 0.0
+    z = 0.0
+    mw = ex.mode_inertia if ex.mode_frequency_hz > 0 else 0.0
+    kw = mw * (2 * np.pi * ex.mode_frequency_hz) ** 2
+    cw = 2 * ex.mode_damping_ratio * np.sqrt(kw * mw) if mw > 0 else 0.0
+    eta = eta_d = 0.0
 
     th = np.empty(n_int)
     om = np.empty(n_int)
@@ -104,8 +131,11 @@ def simulate_hinge(
     # semi-implicit Euler steps them), so an integrated acceleration gives
     # back the velocity and position, as a real accelerometer's would.
     for i in range(n_int):
-        scale = 1.0 + drift_rate * i
-        drive = m[i] - elastic(x, scale)
+        scale = 1.0 + drift0 + drift_rate * i
+        # The wing mode and the Dahl element act on the fin like part of the
+        # drive: the friction logic below sees them as such.
+        wing = kw * eta + cw * eta_d if mw else 0.0
+        drive = m[i] - elastic(x, scale) + wing - Fh * z
         th[i], om[i], st[i] = x, v, stuck
         if stuck:
             if drive > Fc or drive < -Fc:
@@ -113,6 +143,9 @@ def simulate_hinge(
                 a = (drive - (Fc if drive > 0 else -Fc)) / J
             else:
                 al[i] = 0.0
+                if mw:
+                    eta_d += h * (-wing / mw)
+                    eta += h * eta_d
                 continue
         else:
             fr = Fc if v > 0 else -Fc
@@ -128,8 +161,16 @@ def simulate_hinge(
             else:
                 v_new = (drive - (Fc if drive > 0 else -Fc)) / J * (1.0 - frac) * h
         al[i] = (v_new - v) / h
+        if mw:
+            # Wing: mw*(theta'' + eta'') = -(kw*eta + cw*eta')
+            eta_d += h * (-al[i] - wing / mw)
+            eta += h * eta_d
         v = v_new
+        x_old = x
         x += h * v
+        if Fh:
+            dz = rh * (x - x_old) * (1.0 - z * (1.0 if v > 0 else -1.0))
+            z = min(1.0, max(-1.0, z + dz))
 
     if internal:
         sel = slice(None)

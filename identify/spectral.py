@@ -110,14 +110,29 @@ def fuse_position(x, a, fs, *, crossover_hz, lowpass_hz=None):
 
 
 def noise_floor(x) -> float:
-    """Std of a channel's white noise from the MAD of its third difference.
+    """Std of a channel's white noise: the smaller of two estimates.
 
-    The third difference of an oversampled smooth signal is tiny, while white
-    noise of std s gives a third difference of std s*sqrt(20); the median
-    ignores the few large values at friction jumps and kinks.
+    - The MAD of the third difference: for an oversampled smooth signal the
+      third difference is tiny, while white noise of std s gives one of std
+      s*sqrt(20); the median ignores the few large values at friction jumps.
+    - The spectral floor in the top fifth of the band, where a recording
+      that is not oversampled (signal up to near Nyquist) still has little
+      signal: the third difference of such a record is mostly signal.
     """
-    d = np.diff(np.asarray(x, dtype=float), 3)
+    x = np.asarray(x, dtype=float)
+    d = np.diff(x, 3)
     if len(d) == 0:
         return 0.0
     mad = np.median(np.abs(d - np.median(d)))
-    return float(1.4826 * mad / np.sqrt(20.0))
+    est = 1.4826 * mad / np.sqrt(20.0)
+    if len(x) >= 256:
+        n = 1 << min(int(np.log2(len(x) // 4)), 12)
+        segs = x[: len(x) // n * n].reshape(-1, n)
+        segs = segs - segs.mean(axis=1, keepdims=True)
+        w = np.hanning(n)
+        P = np.mean(np.abs(np.fft.rfft(segs * w, axis=1)) ** 2, axis=0) / np.sum(w * w)
+        top = P[int(0.8 * len(P)):-1]
+        if len(top):
+            # Two-sided white noise of variance s^2 gives P = s^2 per bin.
+            est = min(est, float(np.sqrt(np.median(top) / np.log(2))))
+    return float(est)

@@ -6,6 +6,7 @@ chain (anti-alias filter, noise floor, 24-bit ADC), written as an ordinary
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -138,11 +139,15 @@ def make_stepped_sine(
     ends = starts[1:] + [len(moment)]
     th0 = om0 = 0.0
     pieces = []
+    ex_all = extra
+    if extra is not None and extra.stiffness_change and not extra.drift_duration_s:
+        # A drift runs over the whole recording, not over each simulated piece.
+        ex_all = dataclasses.replace(extra, drift_duration_s=len(moment) / fs)
     for (k, f, a, first, last), s0, s1 in zip(plan, starts, ends):
         # Carry the final internal sample over as the next piece's start.
         seg_m = moment[s0:s1 + 1] if s1 < len(moment) else moment[s0:s1]
         r = simulate_hinge(seg_m, fs, param_of(f), oversample=oversample,
-                           theta0=th0, theta_dot0=om0, extra=extra, internal=True)
+                           theta0=th0, theta_dot0=om0, extra=ex_all, internal=True, t0_s=s0 / fs)
         n_keep = (s1 - s0) * oversample if s1 < len(moment) else len(r.theta)
         pieces.append((r.theta[:n_keep], r.theta_dot[:n_keep], r.theta_ddot[:n_keep], r.moment[:n_keep]))
         if n_keep < len(r.theta):

@@ -1,0 +1,420 @@
+"""``identify explain``: find where a model and a recording disagree, name
+the physics the model leaves out, add it, refit, and show on held-out data
+that the fit improved.
+
+Everything is decided by held-out evidence. The recording is cut into units
+(its sine segments, or blocks of a long record), the units into folds, and a
+model is scored by its restoring-moment error on each unit when fitted
+without that unit's fold. A candidate is accepted only when it lowers that
+held-out error by at least ``MIN_GAIN`` on average over the units AND does
+so consistently (one-sided t statistic over units of at least ``MIN_T``);
+candidates are added greedily, best first, until none passes.
+
+The measurement chain's own structured residuals are kept out the way the
+hinge fit keeps them out: sine dwells are cycle-averaged, every pointwise
+nonlinear column goes through the same band filter as the recording, and
+samples near velocity reversals and sticking, where a noisy rate's sign is
+unresolved, are set aside.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import optimize
+
+from . import catalogue as cat
+from .breakpoints import BreakpointProblem
+from .conditioning import _hinge_channels, classify_segments, hinge_data
+from .errors import RecordingError
+
+#: Smallest mean relative reduction of held-out error over units that counts.
+MIN_GAIN = 0.01
+#: Smallest consistency over units (one-sided t statistic).
+MIN_T = 3.0
+MAX_FOLDS = 8
+BLOCKS_PER_RECORD = 16
+
+
+@dataclass
+class Model:
+    terms: list
+    nl: dict = field(default_factory=dict)
+    coef: dict = field(default_factory=dict)
+
+    def copy(self):
+        return Model(list(self.terms), dict(self.nl), dict(self.coef))
+
+
+@dataclass
+class Prepared:
+    ctx: cat.Context
+    y: np.ndarray          # load at the kept samples, stacked
+    unit: np.ndarray       # statistical unit of each kept sample
+    fold: np.ndarray       # fold of each kept sample
+    n_units: int
+    n_folds: int
+    segments: list         # segment of each piece
+    channels: tuple
+    source: str
+    rec: object = None
+    plan: list = None
+    shifted: dict = field(default_factory=dict)   # channel -> pieces with it advanced
+
+
+def prepare(rec) -> Prepared:
+    segments = [s for s in classify_segments(rec) if s.kind != "rest"]
+    fs = rec.sample_rate_hz
+    plan = []
+    for s in segments:
+        if s.kind == "sine" and s.n_samples * s.frequency_hz / fs >= 3:
+            plan.append(("sine", s))
+        else:
+            plan.append(("raw", s))
+    if not segments:
+        plan = [("raw", None)]
+    pieces, segs = _pieces(rec, plan)
+    if sum(int(p.keep.sum()) for p in pieces) < 200:
+        raise RecordingError(rec.source, "too few usable samples after setting aside velocity reversals")
+    _, rotational = _hinge_channels(rec)
+    ctx = cat.Context(pieces=pieces, rotational=rotational, duration_s=rec.duration_s)
+    # Units: each periodic piece is one; a raw piece is cut into blocks.
+    unit = []
+    nu = 0
+    for p in pieces:
+        n = int(p.keep.sum())
+        if p.periodic:
+            unit.append(np.full(n, nu))
+            nu += 1
+        else:
+            nb = max(2, min(BLOCKS_PER_RECORD, n // 200))
+            unit.append(nu + (np.arange(n) * nb) // n)
+            nu += nb
+    unit = np.concatenate(unit)
+    n_folds = min(MAX_FOLDS, nu)
+    perm = np.random.default_rng(0).permutation(nu)
+    fold_of_unit = np.empty(nu, int)
+    fold_of_unit[perm] = np.arange(nu) % n_folds
+    return Prepared(ctx=ctx, y=ctx.stack("load"), unit=unit, fold=fold_of_unit[unit], n_units=nu,
+                    n_folds=n_folds, segments=segs, channels=tuple(rec.channels), source=rec.source,
+                    rec=rec, plan=plan)
+
+
+def _pieces(rec, plan, keeps=None):
+    """States of every planned piece: averaged cycles of sine segments, raw
+    stretches otherwise. ``keeps`` reuses the masks of an earlier call, so a
+    perturbed recording is compared sample for sample."""
+    from .cycles import stack_cycles
+    from .cyclestates import Deriver, reversal_mask
+    from .spectral import noise_floor
+
+    fs = rec.sample_rate_hz
+    ch, _ = _hinge_channels(rec)
+    pieces, segs = [], []
+    data = None
+    for kind, s in plan:
+        st = stack_cycles(ch, fs, s, s.frequency_hz) if kind == "sine" else None
+        k = len(pieces)
+        if st is not None:
+            floors = {c: noise_floor(v[s.slice()]) for c, v in ch.items()}
+            cs = Deriver(st, floors).states()
+            keep = reversal_mask(cs) if keeps is None else keeps[k]
+            pieces.append(cat.Piece(q=cs.q, qd=cs.qd, qdd=cs.qdd, load=cs.load, rate_hz=cs.rate_hz,
+                                    periodic=True, edge_hz=cs.edge_hz,
+                                    time_s=(s.first + s.last) / 2 / fs, segment=k, keep=keep))
+        else:
+            if data is None:
+                data = hinge_data(rec)
+            sl = s.slice() if s is not None else slice(0, data.n)
+            keep = _raw_mask(data, sl) if keeps is None else keeps[k]
+            start, stop = sl.start or 0, sl.stop or data.n
+            pieces.append(cat.Piece(q=data.q[sl], qd=data.qd[sl], qdd=data.qdd[sl], load=data.load[sl],
+                                    rate_hz=fs, periodic=False, edge_hz=data.band_hz,
+                                    time_s=(start + stop) / 2 / fs, segment=k, keep=keep))
+        segs.append(s)
+    return pieces, segs
+
+
+def _raw_mask(data, sl, n_sigma=4.0):
+    """Raw samples fit for comparison: the rate's sign is resolved (it is
+    beyond n_sigma noise std from zero). No wider guard: the pointwise
+    columns are compared in band, so a smeared friction jump is modelled;
+    a record excited at random reverses too often to give more away."""
+    qd = data.qd[sl]
+    near = np.abs(qd) < n_sigma * data.noise.get("qd", 0.0)
+    near = np.convolve(near.astype(float), np.ones(3), mode="same") > 0
+    keep = ~near
+    edge = max(20, int(0.002 * len(qd)))
+    keep[:edge] = keep[-edge:] = False
+    return keep
+
+
+# --------------------------------------------------------------------------
+# Fitting a model
+# --------------------------------------------------------------------------
+
+def design(pr: Prepared, model: Model):
+    cols, names = [], []
+    for t in model.terms:
+        for name, c in cat.columns(t, pr.ctx, model.nl.get(t)).items():
+            cols.append(c)
+            names.append(name)
+    return np.column_stack(cols), names
+
+
+def solve(X, y):
+    return solve_normal(X.T @ X, X.T @ y)
+
+
+def solve_normal(A, b):
+    """Least squares from its normal equations, columns scaled to unit
+    diagonal (a tiny ridge keeps an all-but-collinear candidate finite)."""
+    d = np.sqrt(np.maximum(np.diag(A), 1e-300))
+    An = A / d[:, None] / d[None, :] + 1e-10 * np.eye(len(d))
+    return np.linalg.solve(An, b / d) / d
+
+
+def fit(pr: Prepared, model: Model, *, refine_breaks=False) -> Model:
+    """Fit the coefficients (and the free-play break points) on all data.
+
+    ``refine_breaks`` re-searches the break points locally with every term in
+    place (done once a term is accepted: a left-out term, cubic stiffness
+    above all, is partly absorbed by break points fitted without it).
+    """
+    m = model.copy()
+    if "freeplay" in m.terms and ("freeplay" not in m.nl or refine_breaks):
+        m.nl["freeplay"] = _search_breaks(pr, m, start=m.nl.get("freeplay"))
+    X, names = design(pr, m)
+    m.coef = dict(zip(names, solve(X, pr.y)))
+    _update_context(pr, m)
+    return m
+
+
+def _search_breaks(pr, m, start=None):
+    """Global grid with the profiled problem on the pointwise states (unless
+    a start is given), then a local refinement with every term of the model,
+    in band."""
+    ctx = pr.ctx
+    if start is None:
+        st = {a: ctx.stack(a) for a in ("q", "qd", "qdd")}
+        s = BreakpointProblem(st["q"], st["qd"], st["qdd"], pr.y).search()
+        start = (s.s1, s.s2)
+    s1, s2 = start
+
+    def cost(z):
+        if z[1] <= z[0]:
+            return np.inf
+        mm = m.copy()
+        mm.nl["freeplay"] = tuple(z)
+        X, _ = design(pr, mm)
+        r = pr.y - X @ solve(X, pr.y)
+        return r @ r
+
+    gap = s2 - s1
+    res = optimize.minimize(cost, [s1, s2], method="Nelder-Mead",
+                            options=dict(xatol=1e-4 * gap, fatol=1e-14, maxiter=60,
+                                         initial_simplex=[[s1, s2], [s1 + 0.02 * gap, s2],
+                                                          [s1, s2 + 0.02 * gap]]))
+    return tuple(float(v) for v in res.x)
+
+
+def _update_context(pr, m):
+    """The fitted elastic law and its local slope, which the drift and delay
+    columns are built from."""
+    ctx = pr.ctx
+    c = m.coef
+    el, sl = [], []
+    for p in ctx.pieces:
+        q = p.q
+        if "freeplay" in m.terms:
+            s1, s2 = m.nl["freeplay"]
+            a, b, cc = cat.stiffness_basis(q, s1, s2)
+            e = c["K1"] * a + c["K2"] * b + c["K3"] * cc
+            k = np.where(q < s1, c["K1"], np.where(q < s2, c["K2"], c["K3"]))
+        else:
+            e = c.get("K", 0.0) * q
+            k = np.full_like(q, c.get("K", 0.0))
+        if "cubic_stiffness" in m.terms:
+            e = e + c["k3"] * q ** 3
+            k = k + 3 * c["k3"] * q ** 2
+        el.append(e)
+        sl.append(k)
+    ctx.elastic, ctx.slope = el, sl
+    ctx.inertia = c.get("J", 0.0)
+    ctx.breaks = m.nl.get("freeplay")
+
+
+def heldout_residuals(pr: Prepared, model: Model):
+    """Residual of every kept sample predicted by the model fitted without
+    its fold (nonlinear parameters as fitted on all data)."""
+    X, _ = design(pr, model)
+    A = X.T @ X
+    b = X.T @ pr.y
+    r = np.empty(len(pr.y))
+    for k in range(pr.n_folds):
+        te = pr.fold == k
+        Xt = X[te]
+        theta = solve_normal(A - Xt.T @ Xt, b - Xt.T @ pr.y[te])
+        r[te] = pr.y[te] - Xt @ theta
+    return r
+
+
+def unit_mse(pr, r):
+    return np.bincount(pr.unit, r * r, minlength=pr.n_units) / np.maximum(
+        np.bincount(pr.unit, minlength=pr.n_units), 1)
+
+
+def residual(pr, model):
+    X, names = design(pr, model)
+    return pr.y - X @ np.array([model.coef[n] for n in names])
+
+
+def nrmse(pr, model, r=None):
+    if r is None:
+        r = residual(pr, model)
+    f = pr.y - model.coef.get("J", 0.0) * pr.ctx.stack("qdd")
+    return float(np.sqrt(np.mean(r * r)) / max(np.std(f), 1e-300))
+
+
+# --------------------------------------------------------------------------
+# The search
+# --------------------------------------------------------------------------
+
+@dataclass
+class Trial:
+    term: str
+    model: Model
+    unit_mse: np.ndarray
+    gain: float
+    t: float
+
+    @property
+    def accepted(self):
+        return self.gain >= MIN_GAIN and self.t >= MIN_T
+
+
+def candidates(pr: Prepared, model: Model):
+    have = set(model.terms)
+    out = []
+    for term in cat.BASELINE_TERMS:
+        if term.name in have or (term.name == "preload" and "offset" in have):
+            continue
+        if term.name == "freeplay" and "linear_stiffness" not in have:
+            continue
+        out.append((term.name, None))
+    for term in cat.LEFT_OUT:
+        if term.name not in have:
+            out.append((term.name, term.grid))
+    if not any(t.startswith("sensor_delay:") for t in have):
+        for chn in pr.channels:
+            out.append((f"sensor_delay:{chn}", None))
+    return out
+
+
+#: Shift used for the numerical derivative of the model with respect to a
+#: channel's delay, in samples.
+DELAY_STEP_SAMPLES = 0.5
+
+
+def _shifted_pieces(pr, channel):
+    """The pieces re-derived from the recording with ``channel`` advanced by
+    DELAY_STEP_SAMPLES, i.e. with a lag of that size undone."""
+    if channel not in pr.shifted:
+        from dataclasses import replace
+        rec = pr.rec
+        x = rec.channels[channel]
+        n = len(x)
+        X = np.fft.rfft(np.concatenate([x, x[::-1]]))
+        f = np.fft.rfftfreq(2 * n, 1.0)
+        adv = np.fft.irfft(X * np.exp(2j * np.pi * f * DELAY_STEP_SAMPLES), 2 * n)[:n]
+        shifted = replace(rec, channels={**rec.channels, channel: adv})
+        pr.shifted[channel] = _pieces(shifted, pr.plan, keeps=[p.keep for p in pr.ctx.pieces])[0]
+    return pr.shifted[channel]
+
+
+def delay_column(pr, model, channel):
+    """How the model's misfit changes when ``channel`` is advanced, through
+    the whole pipeline (cycle averaging, fusion, filters), per second of
+    advance: regressed on, its coefficient is the channel's lag."""
+    from dataclasses import replace
+    ctx2 = replace(pr.ctx, pieces=_shifted_pieces(pr, channel), cache={}, delay_cols={})
+    pr2 = replace(pr, ctx=ctx2, y=ctx2.stack("load"))
+    _update_context(pr2, model)
+    r0 = residual(pr, model)
+    r1 = residual(pr2, model)
+    _update_context(pr, model)
+    dt = DELAY_STEP_SAMPLES / pr.rec.sample_rate_hz
+    # Advancing the channel by tau changes the misfit by about tau*g with
+    # g = (r1 - r0)/dt. If it lags by tau, advancing it by tau leaves only
+    # noise, so the misfit now is -tau*g: y = X*theta + tau*(-g).
+    return -(r1 - r0) / dt
+
+
+def try_term(pr, model, term, grid, base_unit):
+    m = model.copy()
+    if term.startswith("sensor_delay:"):
+        pr.ctx.delay_cols[term] = delay_column(pr, model, term.split(":", 1)[1])
+    if term == "freeplay":
+        m.terms = [t for t in m.terms if t != "linear_stiffness"] + ["freeplay"]
+    else:
+        m.terms.append(term)
+    if grid is not None:
+        m.nl[term] = _search_nl(pr, m, term, grid)
+    m = fit(pr, m)
+    um = unit_mse(pr, heldout_residuals(pr, m))
+    d = 1.0 - um / base_unit
+    gain = float(np.mean(d))
+    t = float(gain / (np.std(d, ddof=1) / np.sqrt(len(d)) + 1e-300)) if len(d) > 1 else 0.0
+    return Trial(term=term, model=m, unit_mse=um, gain=gain, t=t)
+
+
+def _search_nl(pr, m, term, grid):
+    """The nonlinear parameter by in-sample cost on a log grid, refined
+    between the neighbours of the best grid point."""
+    def cost(g):
+        m.nl[term] = g
+        X, _ = design(pr, m)
+        r = pr.y - X @ solve(X, pr.y)
+        return r @ r
+
+    costs = [cost(g) for g in grid]
+    k = int(np.argmin(costs))
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    res = optimize.minimize_scalar(lambda lg: cost(float(np.exp(lg))),
+                                   bounds=(np.log(lo), np.log(hi)), method="bounded",
+                                   options={"xatol": 1e-3})
+    return float(np.exp(res.x))
+
+
+@dataclass
+class Result:
+    prepared: Prepared
+    baseline: Model
+    final: Model
+    steps: list            # accepted Trials in order, with the model before each
+    trials: list           # every round's trials
+    base_unit: np.ndarray
+
+
+def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
+    pr = prepare(rec)
+    model = Model(list(cat.BASELINES[baseline])) if isinstance(baseline, str) else baseline
+    model = fit(pr, model)
+    base = model
+    base_unit = unit_mse(pr, heldout_residuals(pr, model))
+    cur_unit = base_unit
+    steps, rounds = [], []
+    for _ in range(max_terms):
+        trials = [try_term(pr, model, term, grid, cur_unit) for term, grid in candidates(pr, model)]
+        rounds.append(trials)
+        ok = [t for t in trials if t.accepted]
+        if not ok:
+            break
+        best = max(ok, key=lambda t: t.gain)
+        best.model = fit(pr, best.model, refine_breaks=True)
+        best.unit_mse = unit_mse(pr, heldout_residuals(pr, best.model))
+        steps.append((best, model, cur_unit))
+        model, cur_unit = best.model, best.unit_mse
+    return Result(prepared=pr, baseline=base, final=model, steps=steps, trials=rounds,
+                  base_unit=base_unit)
