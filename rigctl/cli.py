@@ -91,6 +91,22 @@ def cmd_sim(args) -> int:
 
 
 # ---------------------------------------------------------------------------
+# rigctl info | export | monitor (each in its own module)
+# ---------------------------------------------------------------------------
+
+def _register_run_file_commands():
+    from . import cmd_export, cmd_info, cmd_monitor
+    COMMANDS["info"] = ("describe a run file (also one being written or crashed)",
+                        cmd_info.add_arguments, cmd_info.run)
+    COMMANDS["export"] = ("export a run as UFF 58 time data or CSV",
+                          cmd_export.add_arguments, cmd_export.run)
+    COMMANDS["monitor"] = ("watch a run being written", cmd_monitor.add_arguments, cmd_monitor.run)
+
+
+_register_run_file_commands()
+
+
+# ---------------------------------------------------------------------------
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rigctl",
@@ -114,6 +130,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # Output piped into head and closed: not an error of ours.
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

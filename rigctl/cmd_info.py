@@ -1,0 +1,293 @@
+"""``rigctl info RUN.h5 [--json] [--run NAME]``: what a run file holds.
+
+Channels with their units and sample counts, the sample rate, segments,
+events and whether the run completed.  It reads the file the way a SWMR
+reader does, so it works on a run that is still being written (it sees the
+last flush) and on the file of a writer that died (no end mark: reported
+incomplete).
+
+``--json`` prints one JSON object::
+
+    {"file": ..., "run": "run001", "runs": ["run001"],
+     "complete": false,
+     "state": "complete" | "closed-incomplete" | "open-or-crashed",
+     "sample_rate_hz": 51200.0,
+     "n_samples": 123904,            # consistent rows: all channels and the counter
+     "duration_s": 2.42,
+     "channels": {"force": {"samples": 123904, "units": "N", "quantity": "force",
+                            "sample_rate_hz": 51200.0, "dtype": "float32",
+                            "sensitivity": ..., "sensitivity_units": ..., "range": ...}, ...},
+     "sample_counter": {"samples": ..., "first": 0, "last": ..., "breaks": [{"row": .., "from": .., "to": ..}]},
+     "segments": [{"index": 0, "kind": "sine", "frequency_hz": 5.0, "target_level": 8.0,
+                   "achieved_level": 7.9, "level_units": "N", "first_sample": 0,
+                   "last_sample": 9999, "open": false}, ...],
+     "events": [{"time_s": 0.0, "sample": 0, "kind": "start", "message": "..."}, ...],
+     "metadata": {"start_time": ..., "software_version": ..., "operator": ..., "host": ...,
+                  "arm_length_m": ..., "plan": {...}, "instruments": {...}, "sensors": {...}}}
+
+NaN values are written as null.  ``state``: ``complete`` (clean end),
+``closed-incomplete`` (the writer closed it but the run was aborted or had
+errors), ``open-or-crashed`` (no end mark: being written, or the writer died).
+
+Exit status: 0 the file was described (whatever the run's state); 2 the
+file is missing, not HDF5, not a run file, or has no such run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from identify.errors import RecordingError
+
+#: Rows of segments/events printed in the human summary (JSON has all).
+MAX_ROWS = 40
+#: Rows read per step when scanning the sample counter for breaks.
+_SCAN = 1 << 20
+
+
+def add_arguments(p) -> None:
+    p.add_argument("run_file", metavar="RUN.h5", help="run file (may be being written)")
+    p.add_argument("--run", metavar="NAME", help="which run of a file holding several")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a summary")
+
+
+def _usage(msg):
+    from .cli import UsageError
+    return UsageError(msg)
+
+
+def _s(v):
+    if isinstance(v, bytes):
+        return v.decode("utf-8", errors="replace")
+    if isinstance(v, np.ndarray) and v.dtype.kind == "S":
+        return v.tobytes().decode("utf-8", errors="replace")
+    return str(v)
+
+
+def _num(v):
+    v = float(v)
+    return None if not math.isfinite(v) else v
+
+
+def _jsonish(v):
+    if isinstance(v, (bytes, np.bytes_)):
+        return _s(v)
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, np.ndarray):
+        return [_jsonish(x) for x in v.tolist()]
+    return v
+
+
+def open_run_file(path, *, retry_s=2.0):
+    """Open a run file for reading as a SWMR reader; RecordingError if it is not one."""
+    import h5py
+
+    path = Path(path)
+    if not path.exists():
+        raise RecordingError(path, "file not found")
+    if path.is_dir():
+        raise RecordingError(path, "is a directory, not a run file")
+    if not h5py.is_hdf5(str(path)):
+        raise RecordingError(path, "not an HDF5 file")
+    deadline = time.monotonic() + retry_s
+    while True:
+        try:
+            f = h5py.File(path, "r", swmr=True)
+            break
+        except OSError as exc:
+            # The writer holds the file for a moment while it writes the end mark.
+            if "lock" in str(exc).lower() and time.monotonic() < deadline:
+                time.sleep(0.05)
+                continue
+            raise RecordingError(path, f"cannot open the HDF5 file ({exc})") from None
+    fmt = f.attrs.get("format")
+    if fmt is None or _s(fmt) != "finrig-run" or "runs" not in f:
+        f.close()
+        raise RecordingError(path, "not a finrig run file (root attribute 'format' is "
+                                   f"{None if fmt is None else _s(fmt)!r}, expected 'finrig-run')")
+    return f
+
+
+def choose_run(f, path, run=None):
+    names = sorted(f["runs"])
+    if not names:
+        raise RecordingError(path, "no runs under '/runs'")
+    if run is None:
+        if len(names) > 1:
+            raise RecordingError(path, f"holds {len(names)} runs, choose one with --run: {', '.join(names)}")
+        run = names[0]
+    if run not in f["runs"]:
+        raise RecordingError(path, f"no run {run!r}; runs: {', '.join(names)}")
+    return run, names
+
+
+def _counter_breaks(counter, n, limit=10):
+    """First ``limit`` places where the counter does not step by one, in rows 0..n-1."""
+    breaks = []
+    prev = None
+    for start in range(0, n, _SCAN):
+        c = counter[start:min(n, start + _SCAN)].astype(np.int64)
+        if prev is not None and c.size and c[0] != prev + 1:
+            breaks.append({"row": start, "from": int(prev), "to": int(c[0])})
+        for i in np.flatnonzero(np.diff(c) != 1)[:limit]:
+            breaks.append({"row": start + int(i) + 1, "from": int(c[i]), "to": int(c[i + 1])})
+        if len(breaks) >= limit or not c.size:
+            break
+        prev = int(c[-1])
+    return breaks[:limit]
+
+
+def describe(path, run=None) -> dict:
+    """Everything ``rigctl info`` reports, as a JSON-able dict."""
+    import h5py
+
+    path = Path(path)
+    with open_run_file(path) as f:
+        run, names = choose_run(f, path, run)
+        g = f["runs"][run]
+        attrs = g.attrs
+        rate = float(attrs.get("sample_rate_hz", math.nan))
+        complete = bool(attrs.get("complete", False))
+        closed = "n_samples" in attrs
+        channels = {}
+        lengths = []
+        if "channels" in g:
+            for name, d in g["channels"].items():
+                if not isinstance(d, h5py.Dataset):
+                    continue
+                info = {"samples": int(d.shape[0]), "units": _s(d.attrs.get("units", "")),
+                        "quantity": _s(d.attrs.get("quantity", "")), "sample_rate_hz": _num(rate),
+                        "dtype": str(d.dtype)}
+                for key in ("sensitivity", "sensitivity_units", "range"):
+                    if key in d.attrs:
+                        info[key] = _jsonish(d.attrs[key])
+                channels[name] = info
+                lengths.append(int(d.shape[0]))
+        counter_info = None
+        n = min(lengths) if lengths else 0
+        if "sample_counter" in g:
+            c = g["sample_counter"]
+            nc = int(c.shape[0])
+            n = min(n, nc) if lengths else nc
+            breaks = _counter_breaks(c, n) if n else []
+            counter_info = {"samples": nc, "first": int(c[0]) if nc else None,
+                            "last": int(c[n - 1]) if n else None, "breaks": breaks}
+        if closed:
+            n = min(n, int(attrs["n_samples"]))
+        segments = []
+        if "segments" in g:
+            for row in g["segments"][()]:
+                last = int(row["last_sample"])
+                segments.append({
+                    "index": int(row["index"]), "kind": _s(row["kind"]),
+                    "frequency_hz": _num(row["frequency_hz"]), "target_level": _num(row["target_level"]),
+                    "achieved_level": _num(row["achieved_level"]), "level_units": _s(row["level_units"]),
+                    "first_sample": int(row["first_sample"]), "last_sample": last if last >= 0 else None,
+                    "open": last < 0})
+        events = []
+        if "events" in g:
+            for row in g["events"][()]:
+                events.append({"time_s": _num(row["time_s"]), "sample": int(row["sample"]),
+                               "kind": _s(row["kind"]), "message": _s(row["message"])})
+        meta = {}
+        for key in ("start_time", "software_version", "operator", "host"):
+            if key in attrs:
+                meta[key] = _s(attrs[key])
+        if "arm_length_m" in attrs:
+            meta["arm_length_m"] = _num(attrs["arm_length_m"])
+        for key in ("plan", "instruments", "sensors"):
+            if key in attrs:
+                try:
+                    meta[key] = json.loads(_s(attrs[key]))
+                except ValueError:
+                    meta[key] = _s(attrs[key])
+    state = "complete" if complete else ("closed-incomplete" if closed else "open-or-crashed")
+    return {"file": str(path), "run": run, "runs": names, "complete": complete, "state": state,
+            "sample_rate_hz": _num(rate), "n_samples": int(n),
+            "duration_s": _num(n / rate) if rate > 0 else None,
+            "channels": channels, "sample_counter": counter_info, "segments": segments,
+            "events": events, "metadata": meta}
+
+
+def _fmt(v, spec="g"):
+    return "-" if v is None else format(v, spec)
+
+
+def format_summary(d: dict) -> str:
+    lines = []
+    state = {"complete": "complete",
+             "closed-incomplete": "INCOMPLETE (closed by the writer: aborted or ended with errors)",
+             "open-or-crashed": "INCOMPLETE (no end mark: still being written, or the writer died)"}
+    lines.append(f"{d['file']}: run {d['run']!r}" +
+                 (f" ({len(d['runs'])} runs: {', '.join(d['runs'])})" if len(d["runs"]) > 1 else ""))
+    lines.append(f"  state: {state[d['state']]}")
+    m = d["metadata"]
+    who = ", ".join(x for x in (
+        f"started {m['start_time']}" if m.get("start_time") else "",
+        f"by {m['operator']}" if m.get("operator") else "",
+        f"on {m['host']}" if m.get("host") else "",
+        m.get("software_version", "")) if x)
+    if who:
+        lines.append(f"  {who}")
+    plan = m.get("plan")
+    if isinstance(plan, dict) and plan:
+        lines.append(f"  plan: {plan.get('name') or plan.get('kind') or '?'}"
+                     + (f" ({plan['kind']})" if plan.get("kind") and plan.get("name") else ""))
+    if m.get("arm_length_m") is not None:
+        lines.append(f"  arm length: {m['arm_length_m']:g} m")
+    lines.append(f"  {_fmt(d['sample_rate_hz'])} Hz, {d['n_samples']} consistent samples "
+                 f"({_fmt(d['duration_s'], '.3f')} s)")
+    lines.append(f"  channels ({len(d['channels'])}):")
+    width = max([len(k) for k in d["channels"]] + [4])
+    for name, c in d["channels"].items():
+        lines.append(f"    {name:<{width}}  {c['quantity']:<14} [{c['units']}]".ljust(width + 30)
+                     + f"  {c['samples']} samples")
+    sc = d["sample_counter"]
+    if sc is not None:
+        text = f"  sample counter: {sc['samples']} values"
+        if sc["first"] is not None:
+            text += f", {sc['first']} .. {sc['last']}"
+        text += ", continuous" if not sc["breaks"] else \
+            f", {len(sc['breaks'])} break(s): " + "; ".join(
+                f"row {b['row']}: {b['from']} -> {b['to']}" for b in sc["breaks"][:3])
+        lines.append(text)
+    segs = d["segments"]
+    lines.append(f"  segments ({len(segs)}):")
+    for s in segs[:MAX_ROWS]:
+        f = "" if s["frequency_hz"] is None else f" {s['frequency_hz']:g} Hz"
+        lv = "" if s["target_level"] is None else f" target {s['target_level']:g}"
+        ach = "" if s["achieved_level"] is None else f" achieved {s['achieved_level']:g}"
+        units = f" {s['level_units']}" if (lv or ach) and s["level_units"] else ""
+        last = "open" if s["open"] else s["last_sample"]
+        lines.append(f"    {s['index']:>4} {s['kind']:<7}{f}{lv}{ach}{units}  samples {s['first_sample']}..{last}")
+    if len(segs) > MAX_ROWS:
+        lines.append(f"    ... {len(segs) - MAX_ROWS} more (see --json)")
+    ev = d["events"]
+    lines.append(f"  events ({len(ev)}):")
+    for e in ev[:MAX_ROWS]:
+        lines.append(f"    {_fmt(e['time_s'], '9.3f')} s  sample {e['sample']:<9} {e['kind']:<10} {e['message']}")
+    if len(ev) > MAX_ROWS:
+        lines.append(f"    ... {len(ev) - MAX_ROWS} more (see --json)")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    try:
+        d = describe(args.run_file, run=args.run)
+    except RecordingError as exc:
+        raise _usage(str(exc)) from None
+    if args.json:
+        json.dump(d, sys.stdout, indent=1, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        print(format_summary(d))
+    return 0
