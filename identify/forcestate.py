@@ -1,0 +1,1080 @@
+"""The force-state map of the paper's Fig. 4: the measured restoring moment
+f = M - J*theta_ddot (Eq. 2) over the (theta, theta_dot) plane, its gridded
+bin means, and two sections through it that show the stiffness (f against
+theta at small rate, both velocity signs) and the damping (f against rate in
+the middle of the free-play gap).
+
+Nothing here assumes Eq. 3. The effective inertia J, when not given, comes
+from a linear least-squares fit of the applied moment on
+
+    [theta_ddot, theta_dot (one column per excitation frequency), sign(theta_dot),
+     one offset per further frequency, piecewise-linear hats in theta on n_knots knots]
+
+over the samples of all excitation segments away from velocity reversals
+(also when the map is restricted to one frequency: J belongs to the fin). The hats stand for any
+elastic law (the free-play break points fall anywhere between knots, which
+is why the default knot count is well above a dozen: with 12 knots a kink
+between two knots is mis-modelled and that error leaks into J by 5 to 10 %).
+The same fit gives a model-free elastic curve g(theta), whose softest
+stretch marks the free-play gap used for the damping section.
+
+Outputs are written atomically: to ``name.part`` first, then renamed.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from .conditioning import HingeData, hinge_data
+from .errors import RecordingError
+
+#: Samples within this fraction of a segment's peak rate count as "near a reversal".
+REVERSAL_REL_RATE = 0.05
+#: Default knot count of the piecewise-linear elastic basis of the J fit.
+N_KNOTS = 48
+#: Relative tolerance that puts a segment at a requested frequency.
+FREQ_TOL = 0.03
+
+
+# --------------------------------------------------------------------------
+# units and labels
+# --------------------------------------------------------------------------
+
+def axis_units(rotational: bool) -> dict:
+    """Units of position, rate, restoring force and inertia."""
+    if rotational:
+        return {"theta": "rad", "theta_dot": "rad/s", "f": "N*m", "J": "kg*m^2"}
+    return {"theta": "m", "theta_dot": "m/s", "f": "N", "J": "kg"}
+
+
+def axis_labels(rotational: bool) -> dict:
+    """Axis labels (mathtext) with units for figures."""
+    if rotational:
+        return {"theta": r"rotation $\theta$ [rad]", "theta_dot": r"rate $\dot\theta$ [rad/s]",
+                "f": r"restoring moment $f$ [N$\cdot$m]", "theta_sym": r"\theta",
+                "f_unit": r"N$\cdot$m", "theta_unit": "rad", "theta_dot_unit": "rad/s",
+                "f_name": "restoring moment", "load_sym": "M"}
+    return {"theta": r"tip displacement $x$ [m]", "theta_dot": r"tip velocity $\dot x$ [m/s]",
+            "f": r"restoring force $f$ [N]", "theta_sym": "x", "f_unit": "N",
+            "theta_unit": "m", "theta_dot_unit": "m/s", "f_name": "restoring force",
+            "load_sym": "F"}
+
+
+# --------------------------------------------------------------------------
+# samples
+# --------------------------------------------------------------------------
+
+def reversal_mask(qd, segments, fs, band_hz, noise_qd=0.0, rel_rate=REVERSAL_REL_RATE):
+    """True for samples near a velocity reversal (or stuck): the rate is
+    below ``rel_rate`` of the segment's peak (99.5th percentile) or a few
+    noise std, or a sign change lies within the reach of the analysis and
+    anti-alias filters (0.3/band + 3 samples)."""
+    near = np.zeros(len(qd), dtype=bool)
+    for s in segments:
+        sl = s.slice()
+        v = qd[sl]
+        if len(v) == 0:
+            continue
+        peak = np.quantile(np.abs(v), 0.995)
+        near[sl] = np.abs(v) < max(rel_rate * peak, 4.0 * noise_qd)
+    sc = np.flatnonzero(np.signbit(qd[:-1]) != np.signbit(qd[1:]))
+    near[sc] = True
+    near[np.minimum(sc + 1, len(qd) - 1)] = True
+    guard = int(np.ceil(0.3 * fs / max(band_hz, 1e-9))) + 3
+    k = np.ones(2 * guard + 1)
+    return np.convolve(near.astype(float), k, mode="same") > 0
+
+
+def hat_basis(x, knots):
+    """Piecewise-linear 'hat' functions on ``knots`` evaluated at ``x``
+    (a partition of unity inside the knot span, constant beyond)."""
+    x = np.clip(np.asarray(x, float), knots[0], knots[-1])
+    n = len(knots)
+    i = np.clip(np.searchsorted(knots, x, side="right") - 1, 0, n - 2)
+    t = (x - knots[i]) / (knots[i + 1] - knots[i])
+    B = np.zeros((len(x), n))
+    r = np.arange(len(x))
+    B[r, i] = 1.0 - t
+    B[r, i + 1] += t
+    return B
+
+
+@dataclass
+class ElasticFit:
+    """The model-free fit M = J*qdd + C_g*qd + Fc*sign(qd) + g(q) + P_g, with
+    a viscous coefficient C_g and an offset P_g per frequency group g."""
+
+    J: float
+    J_estimated: bool
+    knots: np.ndarray
+    g: np.ndarray                 # elastic curve at the knots
+    damping: dict                 # frequency group label -> C
+    offsets: dict                 # frequency group label -> offset of g (first group: 0)
+    Fc: float
+    counts: np.ndarray            # fit samples per knot interval
+    rms_residual: float
+    n_samples: int
+
+    def elastic(self, q):
+        return hat_basis(q, self.knots) @ self.g
+
+    def viscous(self, qd, group):
+        """C*qd with each sample's own group coefficient (0 for unknown groups)."""
+        c = np.zeros(len(qd))
+        for g, C in self.damping.items():
+            c[np.asarray(group) == g] = C
+        return c * qd
+
+    def offset(self, group):
+        """Each sample's group offset of the elastic curve."""
+        o = np.zeros(len(group))
+        for g, v in self.offsets.items():
+            o[np.asarray(group) == g] = v
+        return o
+
+    def slopes(self):
+        return np.diff(self.g) / np.diff(self.knots)
+
+    def gap(self) -> tuple[float, float] | None:
+        """The softest contiguous stretch of g (the free-play gap), or None
+        when the curve has no soft stretch worth the name."""
+        s = self.slopes()
+        ok = self.counts >= max(5, 0.002 * self.counts.sum())
+        if ok.sum() < 4:
+            return None
+        lo, hi = np.quantile(s[ok], [0.1, 0.9])
+        if not (hi > 0 and hi > 2.0 * max(lo, 0.0)):
+            return None
+        thr = np.sqrt(max(lo, 1e-3 * hi) * hi)
+        soft = ok & (s < thr)
+        best, cur, start = (0, 0, 0), 0, 0
+        for i, flag in enumerate(soft):
+            if flag:
+                if cur == 0:
+                    start = i
+                cur += 1
+                if cur > best[0]:
+                    best = (cur, start, i)
+            else:
+                cur = 0
+        if best[0] == 0:
+            return None
+        return float(self.knots[best[1]]), float(self.knots[best[2] + 1])
+
+
+def elastic_fit(q, qd, qdd, load, keep, groups=None, *, J=None, n_knots=N_KNOTS,
+                source="") -> ElasticFit:
+    """Least-squares fit of the applied moment with a flexible elastic law.
+
+    ``keep`` selects the samples to use (away from reversals); ``groups``
+    gives each sample a label (e.g. its excitation frequency) with its own
+    viscous coefficient, so that damping falling with frequency does not
+    leak into J. With ``J`` given, M - J*qdd is fitted instead.
+    """
+    keep = np.asarray(keep, bool)
+    if keep.sum() < 4 * n_knots:
+        raise RecordingError(source, f"only {int(keep.sum())} samples away from velocity reversals; "
+                             "too few for a force-state map")
+    qk, vk, ak, yk = q[keep], qd[keep], qdd[keep], load[keep]
+    gk = np.zeros(len(qk), int) if groups is None else np.asarray(groups)[keep]
+    labels = list(dict.fromkeys(gk.tolist()))
+    lo, hi = float(qk.min()), float(qk.max())
+    if not hi > lo:
+        raise RecordingError(source, "the position does not vary: no force-state map")
+    knots = np.linspace(lo, hi, n_knots)
+    H = hat_basis(qk, knots)
+    cols = []
+    if J is None:
+        cols.append(ak)
+    cols += [vk * (gk == g) for g in labels]
+    cols.append(np.sign(vk))
+    # Each further group gets its own offset (the preload may differ between
+    # frequencies); the hats carry the first group's.
+    cols += [(gk == g).astype(float) for g in labels[1:]]
+    n_lin = len(cols)
+    X = np.column_stack(cols + [H])
+    y = yk - (0.0 if J is None else J * ak)
+    scale = np.sqrt(np.mean(X ** 2, axis=0))
+    scale[scale == 0] = 1.0
+    Xs = X / scale
+    # A whisper of second-difference penalty on g: it only decides knots
+    # with no data (between measured orbits) and leaves the rest alone.
+    D = np.diff(np.eye(n_knots), 2, axis=0)
+    R = np.zeros((n_knots - 2, X.shape[1]))
+    R[:, n_lin:] = D / scale[n_lin:]
+    # (Both the residual and D @ g are forces, so the weight is unit-free.)
+    lam = 1e-6 * len(y)
+    # Normal equations of the scaled, penalised problem (a few dozen
+    # columns against up to millions of rows).
+    G = Xs.T @ Xs + lam * (R.T @ R)
+    rhs = Xs.T @ y
+    try:
+        c = np.linalg.solve(G, rhs)
+    except np.linalg.LinAlgError:
+        c = np.linalg.lstsq(G, rhs, rcond=None)[0]
+    c = c / scale
+    r = y - X @ c
+    k = 0
+    if J is None:
+        J_val, k = float(c[0]), 1
+    else:
+        J_val = float(J)
+    damping = {g: float(c[k + i]) for i, g in enumerate(labels)}
+    Fc = float(c[k + len(labels)])
+    offsets = {labels[0]: 0.0}
+    offsets.update({g: float(c[k + len(labels) + 1 + i]) for i, g in enumerate(labels[1:])})
+    g = c[n_lin:]
+    idx = np.clip(np.searchsorted(knots, qk, side="right") - 1, 0, n_knots - 2)
+    counts = np.bincount(idx, minlength=n_knots - 1)
+    return ElasticFit(J=J_val, J_estimated=J is None, knots=knots, g=g, damping=damping,
+                      offsets=offsets, Fc=Fc,
+                      counts=counts, rms_residual=float(np.sqrt(np.mean(r ** 2))),
+                      n_samples=int(len(yk)))
+
+
+@dataclass
+class ForceStateSamples:
+    """Every sample of the selected non-rest segments, with its restoring force."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    load: np.ndarray
+    f: np.ndarray
+    segment: np.ndarray           # index of the segment each sample is from
+    frequency_hz: np.ndarray      # that segment's excitation frequency (NaN if none)
+    group: np.ndarray             # damping group of the elastic fit (frequency label)
+    near_reversal: np.ndarray     # True near velocity reversals / sticking
+    J: float
+    fit: ElasticFit
+    data: HingeData
+    frequency_filter: float | None
+    segments: list = field(default_factory=list)
+
+    @property
+    def rotational(self) -> bool:
+        return self.data.rotational
+
+    @property
+    def units(self) -> dict:
+        return axis_units(self.rotational)
+
+
+class RestoringSamples(NamedTuple):
+    q: np.ndarray
+    qd: np.ndarray
+    f: np.ndarray
+    data: HingeData
+    J: float
+
+
+def _freq_key(f):
+    return float(np.round(f, 6)) if np.isfinite(f) else -1.0
+
+
+def collect(rec, *, J=None, frequency_hz=None, n_knots=N_KNOTS, data: HingeData | None = None,
+            ) -> ForceStateSamples:
+    """States, restoring force and the elastic fit for the non-rest segments
+    of ``rec`` (only those within 3 % of ``frequency_hz`` when given).
+
+    J, when not given, is estimated from all non-rest segments (J belongs
+    to the fin, not to a frequency, and several frequencies pin it better);
+    each excitation frequency gets its own viscous column.
+    """
+    hd = data if data is not None else hinge_data(rec)
+    active = [s for s in hd.segments if s.kind != "rest" and s.n_samples >= 16]
+    if not active:
+        raise RecordingError(rec.source, "holds no excitation segment: nothing to map")
+    near = reversal_mask(hd.qd, active, hd.fs, hd.band_hz, hd.noise.get("qd", 0.0))
+    sel = np.zeros(hd.n, bool)
+    seg_of = np.full(hd.n, -1, int)
+    freq_of = np.full(hd.n, np.nan)
+    for s in active:
+        sel[s.slice()] = True
+        seg_of[s.slice()] = s.index
+        freq_of[s.slice()] = s.frequency_hz if s.kind == "sine" else np.nan
+    # One viscous column per excitation frequency (frequencies within the
+    # tolerance share one; segments without a frequency share another).
+    keys = sorted({_freq_key(s.frequency_hz if s.kind == "sine" else np.nan) for s in active})
+    merged, last = {}, None
+    for k in keys:
+        if last is not None and k > 0 and last > 0 and k <= last * (1 + FREQ_TOL):
+            merged[k] = merged[last]
+        else:
+            merged[k] = k
+        last = k
+    groups = np.full(hd.n, -1.0)
+    for s in active:
+        groups[s.slice()] = merged[_freq_key(s.frequency_hz if s.kind == "sine" else np.nan)]
+    fit = elastic_fit(hd.q, hd.qd, hd.qdd, hd.load, sel & ~near, groups, J=J, n_knots=n_knots,
+                      source=rec.source)
+    Jv = fit.J
+    chosen = active
+    if frequency_hz is not None:
+        chosen = [s for s in active if s.kind == "sine" and np.isfinite(s.frequency_hz)
+                  and abs(s.frequency_hz - frequency_hz) <= FREQ_TOL * frequency_hz]
+        if not chosen:
+            have = sorted({round(s.frequency_hz, 3) for s in active if s.kind == "sine"})
+            raise RecordingError(rec.source, f"no sine segment within 3 % of {frequency_hz:g} Hz "
+                                 f"(sine frequencies: {', '.join(f'{f:g}' for f in have) or 'none'})")
+    m = np.zeros(hd.n, bool)
+    for s in chosen:
+        m[s.slice()] = True
+    f = hd.load - Jv * hd.qdd
+    return ForceStateSamples(q=hd.q[m], qd=hd.qd[m], qdd=hd.qdd[m], load=hd.load[m], f=f[m],
+                             segment=seg_of[m], frequency_hz=freq_of[m], group=groups[m],
+                             near_reversal=near[m],
+                             J=Jv, fit=fit, data=hd, frequency_filter=frequency_hz,
+                             segments=chosen)
+
+
+def restoring_samples(rec, *, J=None, frequency_hz=None) -> RestoringSamples:
+    """The measured restoring force f = M - J*theta_ddot (Eq. 2) at every
+    sample of the non-rest segments.
+
+    Returns (q, qd, f, data, J): the states and f on those samples, the
+    record-wide :class:`HingeData` they came from, and the J used (the
+    given one, or the least-squares estimate described in the module doc).
+    """
+    s = collect(rec, J=J, frequency_hz=frequency_hz)
+    return RestoringSamples(s.q, s.qd, s.f, s.data, s.J)
+
+
+def estimate_inertia(rec, **kw) -> float:
+    """J from the model-free fit (see the module doc)."""
+    return collect(rec, **kw).J
+
+
+# --------------------------------------------------------------------------
+# gridded map
+# --------------------------------------------------------------------------
+
+@dataclass
+class ForceStateMap:
+    """Bin means of f on an n_theta x n_theta_dot grid (index [i_theta, j_rate]).
+
+    ``f_mean`` is NaN where a bin holds fewer than ``min_count`` samples;
+    ``f_filled`` additionally interpolates (linearly) empty bins that lie
+    inside the convex hull of the measured points and within ``max_hole``
+    bins of a measured one, and is NaN elsewhere: nothing is extrapolated.
+    """
+
+    theta_edges: np.ndarray
+    theta_dot_edges: np.ndarray
+    f_mean: np.ndarray
+    count: np.ndarray
+    f_std: np.ndarray
+    theta_mean: np.ndarray
+    theta_dot_mean: np.ndarray
+    f_filled: np.ndarray
+    fill: str
+    max_hole: int
+
+    @property
+    def theta(self):
+        e = self.theta_edges
+        return 0.5 * (e[1:] + e[:-1])
+
+    @property
+    def theta_dot(self):
+        e = self.theta_dot_edges
+        return 0.5 * (e[1:] + e[:-1])
+
+    @property
+    def shape(self):
+        return self.f_mean.shape
+
+    @property
+    def filled(self):
+        """True for bins whose value was interpolated, not measured."""
+        return np.isnan(self.f_mean) & np.isfinite(self.f_filled)
+
+    def zero_rate_index(self) -> int:
+        """Column of the bin that holds theta_dot = 0."""
+        e = self.theta_dot_edges
+        return int(np.clip(np.searchsorted(e, 0.0, side="right") - 1, 0, len(e) - 2))
+
+    def long_table(self):
+        """(theta, theta_dot, f_mean, count) rows, theta varying slowest."""
+        T, V = np.meshgrid(self.theta, self.theta_dot, indexing="ij")
+        return T.ravel(), V.ravel(), self.f_mean.ravel(), self.count.ravel()
+
+
+def grid_map(q, qd, f, n=(41, 41), *, theta_range=None, theta_dot_range=None, min_count=1,
+             fill="holes", max_hole=2) -> ForceStateMap:
+    """Grid the force-state samples into bin means.
+
+    The rate axis is symmetric about zero by default, so with an odd bin
+    count the middle bin is centred on theta_dot = 0 and holds both sides of
+    every reversal alike. ``fill``: "none", "holes" (empty bins within
+    ``max_hole`` bins of data) or "hull" (every empty bin inside the convex
+    hull of the measured points); interpolation is linear on the measured
+    bin means and never reaches beyond their hull.
+    """
+    q, qd, f = (np.asarray(a, float).ravel() for a in (q, qd, f))
+    ok = np.isfinite(q) & np.isfinite(qd) & np.isfinite(f)
+    q, qd, f = q[ok], qd[ok], f[ok]
+    if len(q) == 0:
+        raise ValueError("no finite samples to grid")
+    if np.isscalar(n):
+        n = (int(n), int(n))
+    nq, nv = int(n[0]), int(n[1])
+    if theta_range is None:
+        lo, hi = float(q.min()), float(q.max())
+        pad = 1e-9 * max(abs(lo), abs(hi), 1e-300)
+        theta_range = (lo - pad, hi + pad)
+    if theta_dot_range is None:
+        vm = float(np.max(np.abs(qd))) * (1 + 1e-9) or 1.0
+        theta_dot_range = (-vm, vm)
+    eq = np.linspace(*theta_range, nq + 1)
+    ev = np.linspace(*theta_dot_range, nv + 1)
+    iq = np.searchsorted(eq, q, side="right") - 1
+    iv = np.searchsorted(ev, qd, side="right") - 1
+    inside = (iq >= 0) & (iq < nq) & (iv >= 0) & (iv < nv)
+    flat = iq[inside] * nv + iv[inside]
+    size = nq * nv
+    cnt = np.bincount(flat, minlength=size).astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s1 = np.bincount(flat, weights=f[inside], minlength=size)
+        s2 = np.bincount(flat, weights=f[inside] ** 2, minlength=size)
+        sq = np.bincount(flat, weights=q[inside], minlength=size)
+        sv = np.bincount(flat, weights=qd[inside], minlength=size)
+        good = cnt >= min_count
+        mean = np.where(good, s1 / cnt, np.nan)
+        std = np.where(good & (cnt > 1), np.sqrt(np.maximum(s2 / cnt - (s1 / cnt) ** 2, 0.0)), np.nan)
+        qm = np.where(good, sq / cnt, np.nan)
+        vm_ = np.where(good, sv / cnt, np.nan)
+    shape = (nq, nv)
+    mean, std, qm, vm_ = (a.reshape(shape) for a in (mean, std, qm, vm_))
+    count = cnt.reshape(shape).astype(int)
+    filled = _fill(mean, qm, vm_, eq, ev, fill, max_hole)
+    return ForceStateMap(theta_edges=eq, theta_dot_edges=ev, f_mean=mean, count=count, f_std=std,
+                         theta_mean=qm, theta_dot_mean=vm_, f_filled=filled, fill=fill,
+                         max_hole=max_hole)
+
+
+def _near(mask, k):
+    """True within ``k`` bins (chessboard distance) of a True bin of ``mask``."""
+    if k <= 0:
+        return mask.copy()
+    c = np.pad(mask.astype(int), ((k + 1, k), (k + 1, k))).cumsum(0).cumsum(1)
+    n0, n1 = mask.shape
+    w = 2 * k + 1
+    box = c[w:w + n0, w:w + n1] - c[:n0, w:w + n1] - c[w:w + n0, :n1] + c[:n0, :n1]
+    return box > 0
+
+
+def _fill(mean, qm, vm, eq, ev, mode, max_hole):
+    out = mean.copy()
+    if mode == "none":
+        return out
+    if mode not in ("holes", "hull"):
+        raise ValueError(f"fill must be 'none', 'holes' or 'hull', got {mode!r}")
+    have = np.isfinite(mean)
+    if have.sum() < 3 or have.all():
+        return out
+    from scipy.spatial import Delaunay, QhullError
+    # Interpolate in bin-index space so both axes weigh alike, from each
+    # measured bin's mean position (where its mean value belongs; a linear
+    # law is then reproduced exactly). A tiny fixed jitter keeps points off
+    # exact lattice positions, where degenerate triangles would send the
+    # point location on long walks.
+    I, Jv = np.meshgrid(np.arange(mean.shape[0]), np.arange(mean.shape[1]), indexing="ij")
+    fi = (qm[have] - eq[0]) / (eq[1] - eq[0]) - 0.5
+    fj = (vm[have] - ev[0]) / (ev[1] - ev[0]) - 0.5
+    pts = np.column_stack([fi, fj])
+    pts += np.random.default_rng(0).uniform(-1e-6, 1e-6, pts.shape)
+    vals = mean[have]
+    want = ~have
+    if mode == "holes":
+        want &= _near(have, max_hole)
+    if not want.any():
+        return out
+    try:
+        tri = Delaunay(pts)
+    except (QhullError, ValueError):
+        return out
+    xi = np.column_stack([I[want], Jv[want]]).astype(float)
+    simplex = tri.find_simplex(xi)
+    res = np.full(len(xi), np.nan)
+    ok = simplex >= 0                                  # outside the hull: left empty
+    if ok.any():
+        T = tri.transform[simplex[ok]]
+        b2 = np.einsum("nij,nj->ni", T[:, :2, :], xi[ok] - T[:, 2, :])
+        bary = np.column_stack([b2, 1.0 - b2.sum(axis=1)])
+        res[ok] = np.sum(bary * vals[tri.simplices[simplex[ok]]], axis=1)
+    out[want] = res
+    return out
+
+
+# --------------------------------------------------------------------------
+# sections
+# --------------------------------------------------------------------------
+
+@dataclass
+class StiffnessSection:
+    """f against theta for small rates, split by the sign of the rate.
+
+    ``y`` is what the section shows: f with the viscous part C*theta_dot
+    removed, C from the elastic fit of all the data (one per excitation
+    frequency; inside a narrow rate band C and Fc cannot be told apart), so
+    the two branches are the elastic curve shifted by +-Fc and nothing else;
+    ``f_pos``/``f_neg`` are the branch means of y per theta bin.
+    """
+
+    rel_band: float               # the band, as a fraction of each segment's peak rate
+    band: float                   # the widest absolute rate the band admits
+    in_band: np.ndarray           # mask over the samples
+    positive: np.ndarray          # mask: in band, theta_dot > 0, away from reversals
+    negative: np.ndarray          # mask: in band, theta_dot < 0, away from reversals
+    transition: np.ndarray        # mask: in band but within the reversal guard
+    y: np.ndarray                 # f less the viscous part, on all samples
+    theta_bins: np.ndarray        # centres of the theta bins of the branch means
+    f_pos: np.ndarray             # branch means of y per theta bin (NaN where empty)
+    f_neg: np.ndarray
+    r_pos: np.ndarray             # branch means of y - g(theta) per theta bin: the offset of
+    r_neg: np.ndarray             # each branch from the elastic curve, free of the slope in a bin
+    gap: float                    # branch separation at equal theta and zero rate (= 2 Fc)
+    gap_stderr: float
+    viscous: dict                 # the viscous coefficients removed, per frequency group
+    gap_by_group: dict = field(default_factory=dict)  # 2 Fc per frequency group
+
+    def branch_difference(self) -> np.ndarray:
+        """Per theta bin, the (+) branch's offset from the elastic curve less
+        the (-) branch's (NaN unless the bin holds both)."""
+        return self.r_pos - self.r_neg
+
+    def branch_gap(self) -> float:
+        """Median of the per-bin branch difference over the bins holding both."""
+        d = self.branch_difference()
+        d = d[np.isfinite(d)]
+        return float(np.median(d)) if len(d) else float("nan")
+
+
+#: Candidate rate bands of the stiffness section, as fractions of each segment's peak rate.
+STIFFNESS_BANDS = (0.10, 0.15, 0.20, 0.30, 0.40, 0.50)
+
+
+def _overlap(q, a, b, knots, min_each=3):
+    """Samples lying in knot intervals that hold at least ``min_each``
+    samples of both masks ``a`` and ``b``."""
+    n = len(knots) - 1
+    idx = np.clip(np.searchsorted(knots, q, side="right") - 1, 0, n - 1)
+    ca = np.bincount(idx[a], minlength=n)
+    cb = np.bincount(idx[b], minlength=n)
+    ok = (ca >= min_each) & (cb >= min_each)
+    return ok[idx]
+
+
+def _segment_peaks(qd, segment):
+    peak = np.zeros(len(qd))
+    for k in np.unique(segment):
+        m = segment == k
+        peak[m] = np.quantile(np.abs(qd[m]), 0.995)
+    return peak
+
+
+def _ols(X, y):
+    c, *_ = np.linalg.lstsq(X, y, rcond=None)
+    r = y - X @ c
+    dof = max(len(y) - X.shape[1], 1)
+    s2 = float(r @ r) / dof
+    try:
+        cov = s2 * np.linalg.pinv(X.T @ X)
+        se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    except np.linalg.LinAlgError:
+        se = np.full(X.shape[1], np.nan)
+    return c, se
+
+
+def stiffness_section(s: ForceStateSamples, *, rel_band=None, n_bins=40) -> StiffnessSection:
+    """Samples whose rate is within ``rel_band`` of their segment's peak rate
+    (each dwell contributes the ends of its stroke, whatever its speed),
+    both branches, less the viscous part of the elastic fit. The gap
+    between the branches at equal theta comes from a regression on a shared
+    piecewise-linear elastic curve and sign(theta_dot), on the samples away
+    from the reversal guard where both branches meet, per excitation
+    frequency (pooled by inverse variance).
+
+    Without ``rel_band`` the band is the narrowest of :data:`STIFFNESS_BANDS`
+    that leaves each branch enough samples outside the reversal guard at a
+    common theta (at high frequency the guard, fixed in time, covers a
+    larger share of the rate range)."""
+    peak = _segment_peaks(s.qd, s.segment)
+    need = max(50, int(0.01 * len(s.q)))
+    knots = s.fit.knots
+    labels = sorted(set(s.group.tolist()))
+    for rb in ((rel_band,) if rel_band is not None else STIFFNESS_BANDS):
+        in_band = np.abs(s.qd) <= rb * peak
+        clean = in_band & ~s.near_reversal
+        pos = clean & (s.qd > 0)
+        neg = clean & (s.qd < 0)
+        # Only where both branches have samples at the same theta, and from
+        # the same excitation frequency (whose hinge may differ from the
+        # next one's), does the offset between them mean Fc.
+        both = np.zeros(len(s.q), bool)
+        for g in labels:
+            ing = s.group == g
+            both |= ing & _overlap(s.q, pos & ing, neg & ing, knots)
+        if (both & pos).sum() >= need and (both & neg).sum() >= need:
+            break
+    rel_band = rb
+    y = s.f - s.fit.viscous(s.qd, s.group) - s.fit.offset(s.group)
+    per_group = {}
+    for g in labels:
+        m = both & (pos | neg) & (s.group == g)
+        if (m & pos).sum() < 10 or (m & neg).sum() < 10:
+            continue
+        H = hat_basis(s.q[m], knots)
+        used = H.sum(axis=0) > 0
+        X = np.column_stack([np.sign(s.qd[m]), H[:, used]])
+        c, se = _ols(X, y[m])
+        per_group[g] = (2 * c[0], 2 * se[0], int(m.sum()))
+    gap, gap_se = np.nan, np.nan
+    if per_group:
+        v = np.array([x[0] for x in per_group.values()])
+        e = np.array([max(x[1], 1e-12) for x in per_group.values()])
+        w = 1.0 / e ** 2
+        gap = float(np.sum(w * v) / np.sum(w))
+        gap_se = float(1.0 / np.sqrt(np.sum(w)))
+    edges = np.linspace(s.q.min(), s.q.max(), n_bins + 1)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+
+    resid = y - s.fit.elastic(s.q)
+
+    def means(mask, val=y):
+        idx = np.clip(np.searchsorted(edges, s.q[mask], side="right") - 1, 0, n_bins - 1)
+        c = np.bincount(idx, minlength=n_bins)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(c >= 3, np.bincount(idx, weights=val[mask], minlength=n_bins) / c, np.nan)
+
+    return StiffnessSection(rel_band=rel_band,
+                            band=float(np.max(rel_band * peak)) if len(peak) else np.nan,
+                            in_band=in_band, positive=pos, negative=neg,
+                            transition=in_band & s.near_reversal, y=y, theta_bins=centres,
+                            f_pos=means(pos), f_neg=means(neg), r_pos=means(pos, resid),
+                            r_neg=means(neg, resid), gap=float(gap),
+                            gap_stderr=float(gap_se), viscous=dict(s.fit.damping),
+                            gap_by_group={g: v[0] for g, v in per_group.items()})
+
+
+@dataclass
+class DampingFit:
+    """One line pair of the damping section: f = a + C*v + (jump/2)*sign(v) + k*(q - q_c)."""
+
+    slope: float                  # viscous coefficient C (common to both branches)
+    slope_stderr: float
+    jump: float                   # branch separation at zero rate (= 2 Fc)
+    jump_stderr: float
+    intercept: float              # mean of the branches at zero rate and theta_c
+    local_stiffness: float        # d f / d theta removed inside the band
+    n: int
+
+    def line(self, v):
+        """The fitted f at theta_c (sign(0) = 0: the mean of the branches)."""
+        return self.intercept + self.slope * v + 0.5 * self.jump * np.sign(v)
+
+
+@dataclass
+class DampingSection:
+    """f against the rate for theta near the middle of the free-play gap."""
+
+    theta_c: float
+    half_width: float
+    gap: tuple | None             # the gap (lo, hi) found from the elastic curve, if any
+    in_band: np.ndarray
+    positive: np.ndarray
+    negative: np.ndarray
+    transition: np.ndarray
+    pooled: DampingFit | None     # one line pair for all samples in the band
+    per_group: dict               # frequency group -> DampingFit (when there are several)
+    y: np.ndarray                 # f moved to theta_c with the local stiffness of its fit
+
+    # the pooled fit's numbers, for convenience
+    @property
+    def slope(self):
+        return self.pooled.slope if self.pooled else float("nan")
+
+    @property
+    def jump(self):
+        return self.pooled.jump if self.pooled else float("nan")
+
+
+def _damping_fit(q, qd, f, theta_c) -> DampingFit:
+    X = np.column_stack([np.ones(len(q)), qd, np.sign(qd), q - theta_c])
+    c, se = _ols(X, f)
+    return DampingFit(slope=float(c[1]), slope_stderr=float(se[1]), jump=float(2 * c[2]),
+                      jump_stderr=float(2 * se[2]), intercept=float(c[0]),
+                      local_stiffness=float(c[3]), n=len(q))
+
+
+def damping_section(s: ForceStateSamples, *, rel_width=0.08, min_samples=200) -> DampingSection:
+    """Samples with |theta - theta_c| small, theta_c the middle of the gap
+    found on the elastic curve (the median position without one). The band
+    is ``rel_width`` of the gap (of the position range without one),
+    widened until it holds ``min_samples`` samples. A line pair with a
+    common slope, a jump at zero rate and a local stiffness term is fitted
+    to all of it and, with several excitation frequencies, to each (the
+    viscous coefficient may fall with frequency); ``y`` holds f moved to
+    theta_c with the local stiffness of the sample's own fit."""
+    gap = s.fit.gap()
+    if gap is not None:
+        theta_c = 0.5 * (gap[0] + gap[1])
+        width = gap[1] - gap[0]
+    else:
+        theta_c = float(np.median(s.q))
+        width = float(np.ptp(s.q))
+    d = np.abs(s.q - theta_c)
+    hw = rel_width * width
+    if np.sum(d <= hw) < min_samples and len(d) > 0:
+        hw = float(np.sort(d)[min(min_samples, len(d)) - 1])
+    in_band = d <= hw
+    clean = in_band & ~s.near_reversal
+    pos = clean & (s.qd > 0)
+    neg = clean & (s.qd < 0)
+    pooled = None
+    y = s.f.copy()
+    if pos.sum() >= 5 and neg.sum() >= 5:
+        m = pos | neg
+        pooled = _damping_fit(s.q[m], s.qd[m], s.f[m], theta_c)
+        y = s.f - pooled.local_stiffness * (s.q - theta_c)
+    per_group = {}
+    labels = sorted(set(s.group[pos | neg].tolist()))
+    if len(labels) > 1:
+        for g in labels:
+            ing = s.group == g
+            if (pos & ing).sum() >= 5 and (neg & ing).sum() >= 5:
+                m = (pos | neg) & ing
+                fit = _damping_fit(s.q[m], s.qd[m], s.f[m], theta_c)
+                per_group[g] = fit
+                y[ing] = s.f[ing] - fit.local_stiffness * (s.q[ing] - theta_c)
+    return DampingSection(theta_c=float(theta_c), half_width=float(hw), gap=gap, in_band=in_band,
+                          positive=pos, negative=neg, transition=in_band & s.near_reversal,
+                          pooled=pooled, per_group=per_group, y=y)
+
+
+# --------------------------------------------------------------------------
+# writing
+# --------------------------------------------------------------------------
+
+def _tmp(path: Path) -> Path:
+    return path.with_name(path.name + ".part")
+
+
+def _save_fig(fig, path: Path, dpi=130):
+    import matplotlib.pyplot as plt
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp(path)
+    try:
+        fig.savefig(tmp, format="png", dpi=dpi)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def _write_text(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp(path)
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
+def _thin(n, max_points, seed=0):
+    if n <= max_points:
+        return np.arange(n)
+    rng = np.random.default_rng(seed)
+    return np.sort(rng.choice(n, max_points, replace=False))
+
+
+def _title_suffix(s: ForceStateSamples):
+    if s.frequency_filter is not None:
+        return f"{s.frequency_filter:g} Hz"
+    fr = sorted(g for g in set(np.unique(s.group).tolist()) if g > 0)
+    other = bool(np.any(s.group <= 0))
+    if len(fr) == 1 and not other:
+        return f"{fr[0]:.3g} Hz"
+    if fr:
+        return ("all segments (" + ", ".join(f"{f:.3g}" for f in fr) + " Hz"
+                + (" and others" if other else "") + ")")
+    return "all segments"
+
+
+def _position_note(s: ForceStateSamples) -> str:
+    if s.data.position_absolute:
+        return ""
+    return "\nno position channel: position integrated, each segment's mean position unknown (set to 0)"
+
+
+def _j_text(s: ForceStateSamples):
+    u = s.units["J"].replace("*", r"$\cdot$").replace("^2", "$^2$")
+    how = "estimated" if s.fit.J_estimated else "given"
+    return f"J = {s.J:.4g} {u} ({how})"
+
+
+def plot_map(s: ForceStateSamples, grid: ForceStateMap, path: Path) -> Path:
+    """Left: the gridded map as a surface (Fig. 4) with thinned measured
+    samples; right: the measured bin means seen from above, so the orbits
+    that carry the data and the friction step at zero rate are plain."""
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    from matplotlib import cm
+
+    lab = axis_labels(s.rotational)
+    fig = plt.figure(figsize=(15.0, 6.8))
+    gs = fig.add_gridspec(1, 2, width_ratios=(1.25, 1.0))
+    ax = fig.add_subplot(gs[0, 0], projection="3d")
+    T, V = np.meshgrid(grid.theta, grid.theta_dot, indexing="ij")
+    finite = np.isfinite(grid.f_filled)
+    vmin, vmax = ((np.nanmin(grid.f_filled), np.nanmax(grid.f_filled)) if finite.any()
+                  else (-1.0, 1.0))
+    Z = np.ma.masked_invalid(grid.f_filled)
+    surf = ax.plot_surface(T, V, Z, cmap=cm.viridis, vmin=vmin, vmax=vmax, rstride=1, cstride=1,
+                           linewidth=0.1, edgecolor=(0, 0, 0, 0.2), antialiased=True, alpha=0.9)
+    idx = _thin(len(s.q), 2500, seed=1)
+    ax.scatter(s.q[idx], s.qd[idx], s.f[idx], s=1.2, c="k", alpha=0.5, depthshade=False,
+               label="measured samples (thinned)")
+    ax.set_xlabel(lab["theta"], labelpad=12)
+    ax.set_ylabel(lab["theta_dot"], labelpad=8)
+    ax.set_zlabel(lab["f"], labelpad=6)
+    ax.ticklabel_format(axis="x", style="plain", useOffset=False)
+    ax.view_init(elev=30, azim=-40)
+    ax.set_box_aspect((1.2, 1.0, 0.85), zoom=1.08)
+    ax.set_title("surface: bin means, empty bins interpolated inside the measured hull",
+                 fontsize=9)
+    ax.legend(loc="upper left", fontsize=8, markerscale=6, frameon=False)
+
+    ax2 = fig.add_subplot(gs[0, 1])
+    mesh = ax2.pcolormesh(grid.theta_edges, grid.theta_dot_edges, np.ma.masked_invalid(grid.f_mean).T,
+                          cmap=cm.viridis, vmin=vmin, vmax=vmax, shading="flat")
+    ax2.axhline(0, color="k", lw=0.6, alpha=0.6)
+    ax2.set_xlabel(lab["theta"])
+    ax2.set_ylabel(lab["theta_dot"])
+    ax2.set_title(f"measured bin means ({grid.shape[0]} x {grid.shape[1]} bins; "
+                  f"{int((grid.count > 0).sum())} occupied, white = no data)", fontsize=9)
+    ax2.grid(True, alpha=0.25)
+    cb = fig.colorbar(mesh, ax=ax2, pad=0.02)
+    cb.set_label(lab["f"])
+    fig.suptitle(f"Force-state map, {_title_suffix(s)}: {lab['f_name']} "
+                 f"f = {lab['load_sym']} $-$ J$\\,\\ddot{{{lab['theta_sym']}}}$, {_j_text(s)}"
+                 + _position_note(s), fontsize=12)
+    fig.subplots_adjust(left=0.0, right=0.96, top=0.9, bottom=0.09, wspace=0.22)
+    return _save_fig(fig, path)
+
+
+def plot_stiffness(s: ForceStateSamples, sec: StiffnessSection, path: Path) -> Path:
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    lab = axis_labels(s.rotational)
+    sym = lab["theta_sym"]
+    fig, (ax, axd) = plt.subplots(2, 1, figsize=(9.0, 7.2), sharex=True,
+                                  gridspec_kw=dict(height_ratios=(3.2, 1.0), hspace=0.06))
+    _scatter_groups(ax, s.q, sec.y,
+                    ((sec.transition, "0.72", "within the reversal guard (friction in transition)"),
+                     (sec.positive, "tab:red", r"$\dot{%s} > 0$" % sym),
+                     (sec.negative, "tab:blue", r"$\dot{%s} < 0$" % sym)), seed=2)
+    for fm, colour, sign in ((sec.f_pos, "darkred", "+"), (sec.f_neg, "navy", "-")):
+        # NaN bins break the line: no branch is drawn across theta without data.
+        ax.plot(sec.theta_bins, fm, "o-", color=colour, ms=3.5, lw=1.3, zorder=3,
+                label=f"branch mean ({sign})")
+    qq = np.linspace(s.fit.knots[0], s.fit.knots[-1], 400)
+    gq = s.fit.elastic(qq)
+    # Only where the fit had data: beyond, the curve is the penalty's guess.
+    iv = np.clip(np.searchsorted(s.fit.knots, qq, side="right") - 1, 0, len(s.fit.counts) - 1)
+    gq[s.fit.counts[iv] < 5] = np.nan
+    ax.plot(qq, gq, "k-", lw=1.0, alpha=0.75, zorder=2.5,
+            label="elastic curve g (model-free fit of all data)")
+    ax.set_ylabel(f"{lab['f']}\nless viscous part $C\\,\\dot{{{sym}}}$")
+    ax.grid(True, alpha=0.3)
+    d = sec.branch_difference()
+    axd.plot(sec.theta_bins, d, "o", color="purple", ms=4,
+             label="per bin: offset of (+) from g $-$ offset of (-)")
+    if np.isfinite(sec.gap):
+        axd.axhline(sec.gap, color="k", ls="--", lw=1.0, label=f"2$F_c$ = {sec.gap:.3g} (fit)")
+    axd.axhline(0, color="k", lw=0.5, alpha=0.5)
+    fin = d[np.isfinite(d)]
+    top = max([0.0] + list(fin) + ([sec.gap] if np.isfinite(sec.gap) else []))
+    bot = min([0.0] + list(fin))
+    pad = 0.15 * max(top - bot, 1e-12)
+    axd.set_ylim(bot - pad, top + pad)
+    axd.set_ylabel(f"branch gap\n[{lab['f_unit']}]")
+    axd.set_xlabel(lab["theta"])
+    axd.grid(True, alpha=0.3)
+    axd.legend(loc="lower center", fontsize=8, framealpha=0.9, ncol=2)
+    axd.ticklabel_format(axis="x", style="plain", useOffset=False)
+    ax.set_title(f"Stiffness section, {_title_suffix(s)}: "
+                 f"$|\\dot{{{sym}}}|$ $\\leq$ {100 * sec.rel_band:.0f} % of each segment's peak rate"
+                 + _position_note(s), fontsize=11 if s.data.position_absolute else 9)
+    if np.isfinite(sec.gap):
+        unit_c = lab["f_unit"] + r"$\cdot$s/" + lab["theta_unit"]
+        txt = (f"branch gap at equal ${sym}$: 2$F_c$ = {sec.gap:.3g} $\\pm$ {sec.gap_stderr:.2g} "
+               f"{lab['f_unit']}  ($F_c$ = {sec.gap / 2:.3g} {lab['f_unit']})\n"
+               f"viscous part removed: C = {_c_text(sec.viscous)} {unit_c}\n{_j_text(s)}")
+        ax.text(0.98, 0.03, txt, transform=ax.transAxes, ha="right", va="bottom", fontsize=9,
+                bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))
+    else:
+        ax.text(0.98, 0.03, "the two branches share no position: no friction offset measured",
+                transform=ax.transAxes, ha="right", va="bottom", fontsize=9)
+    ax.legend(loc="upper left", fontsize=8, markerscale=2, framealpha=0.9)
+    fig.subplots_adjust(left=0.12, right=0.97, top=0.94, bottom=0.08)
+    return _save_fig(fig, path)
+
+
+def _c_text(damping: dict) -> str:
+    """'0.13' for one frequency, '0.21 (5 Hz), 0.13 (15 Hz), ...' for several."""
+    items = sorted(damping.items())
+    if len(items) == 1:
+        return f"{items[0][1]:.3g}"
+    return ", ".join(f"{C:.3g} ({g:.3g} Hz)" if g > 0 else f"{C:.3g} (other)" for g, C in items)
+
+
+def _scatter_groups(ax, x, y, groups, seed, size=4):
+    for m, colour, name in groups:
+        idx = np.flatnonzero(m)
+        if len(idx) == 0:
+            continue
+        idx = idx[_thin(len(idx), 4000, seed=seed)]
+        grey = colour.replace(".", "").isdigit()
+        ax.scatter(x[idx], y[idx], s=size, c=colour, alpha=0.45 if grey else 0.5, linewidths=0,
+                   label=name, zorder=1 if grey else 2)
+
+
+def plot_damping(s: ForceStateSamples, sec: DampingSection, path: Path) -> Path:
+    import matplotlib
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    lab = axis_labels(s.rotational)
+    sym = lab["theta_sym"]
+    unit_c = lab["f_unit"] + r"$\cdot$s/" + lab["theta_unit"]
+    fig, ax = plt.subplots(figsize=(9.0, 5.8))
+    vmax = np.max(np.abs(s.qd[sec.in_band])) if sec.in_band.any() else 1.0
+    v_pos = np.linspace(0, vmax, 50)
+    if sec.per_group:
+        # One colour per excitation frequency: C falls with frequency.
+        _scatter_groups(ax, s.qd, sec.y, ((sec.transition, "0.72", "within the reversal guard"),),
+                        seed=3, size=5)
+        colours = plt.get_cmap("viridis")(np.linspace(0.0, 0.85, len(sec.per_group)))
+        lines = []
+        for (g, fit), col in zip(sorted(sec.per_group.items()), colours):
+            m = (sec.positive | sec.negative) & (s.group == g)
+            idx = np.flatnonzero(m)
+            idx = idx[_thin(len(idx), 1500, seed=4)]
+            name = f"{g:.3g} Hz" if g > 0 else "other segments"
+            ax.scatter(s.qd[idx], sec.y[idx], s=5, color=col, alpha=0.5, linewidths=0, zorder=2)
+            vm = np.max(np.abs(s.qd[m]))
+            for sign in (1.0, -1.0):
+                v = np.linspace(0, sign * vm, 30)
+                ax.plot(v, fit.intercept + fit.slope * v + 0.5 * fit.jump * sign, "-", color=col,
+                        lw=1.6, zorder=3)
+            ax.plot([], [], "o-", color=col, ms=2.5, label=name)
+            lines.append(f"{name}: $C_1$ = {fit.slope:.3g} $\\pm$ {fit.slope_stderr:.1g}, "
+                         f"2$F_c$ = {fit.jump:.3g}")
+        txt = (f"line pair per frequency (slope $C_1$ [{unit_c}], jump 2$F_c$ [{lab['f_unit']}]):\n"
+               + "\n".join(lines))
+    else:
+        _scatter_groups(ax, s.qd, sec.y, ((sec.transition, "0.72", "within the reversal guard"),
+                                          (sec.positive, "tab:red", r"$\dot{%s} > 0$" % sym),
+                                          (sec.negative, "tab:blue", r"$\dot{%s} < 0$" % sym)),
+                        seed=3, size=5)
+        txt = ""
+        fit = sec.pooled
+        if fit is not None:
+            for sign, colour in ((1, "darkred"), (-1, "navy")):
+                v = sign * v_pos
+                ax.plot(v, fit.intercept + fit.slope * v + 0.5 * fit.jump * sign, "-",
+                        color=colour, lw=1.5, zorder=3, label="line fits" if sign > 0 else None)
+            unit_k = lab["f_unit"] + "/" + lab["theta_unit"]
+            txt = (f"line fit, common slope and a jump at zero rate:\n"
+                   f"slope $C_1$ = {fit.slope:.3g} $\\pm$ {fit.slope_stderr:.2g} {unit_c}\n"
+                   f"jump 2$F_c$ = {fit.jump:.3g} $\\pm$ {fit.jump_stderr:.2g} {lab['f_unit']}\n"
+                   f"local stiffness removed: {fit.local_stiffness:.3g} {unit_k}")
+    if txt:
+        ax.text(0.98, 0.03, txt, transform=ax.transAxes, ha="right", va="bottom", fontsize=8.5,
+                bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))
+    if sec.pooled is not None:
+        ax.set_ylabel(f"{lab['f']}\nmoved to ${sym}_c$ with the local stiffness")
+    else:
+        ax.set_ylabel(lab["f"])
+    ax.axvline(0, color="k", lw=0.6, alpha=0.5)
+    ax.set_xlabel(lab["theta_dot"])
+    ax.grid(True, alpha=0.3)
+    where = ("middle of the free-play gap" if sec.gap is not None else "median position")
+    ax.set_title(f"Damping section, {_title_suffix(s)}\n"
+                 f"$|{sym} - {sym}_c|$ $\\leq$ {sec.half_width:.2g} {lab['theta_unit']} around "
+                 f"${sym}_c$ = {sec.theta_c:.3g} {lab['theta_unit']} ({where})" + _position_note(s),
+                 fontsize=10.5 if s.data.position_absolute else 9)
+    ax.legend(loc="upper left", fontsize=8, markerscale=2, framealpha=0.9)
+    fig.tight_layout()
+    return _save_fig(fig, path)
+
+
+def write_csv(s: ForceStateSamples, grid: ForceStateMap, path: Path, source="") -> Path:
+    u = s.units
+    T, V, F, C = grid.long_table()
+    lines = [
+        "# force-state map: bin means of the measured restoring "
+        + ("moment f = M - J*theta_ddot" if s.rotational else "force f = F - J*x_ddot") + " (Eq. 2)",
+        f"# source: {source}",
+        f"# units: theta={u['theta']}, theta_dot={u['theta_dot']}, f_mean={u['f']}, count=samples",
+        f"# coordinates: {'rotational (hinge)' if s.rotational else 'translational (tip)'}",
+        f"# J: {s.J:.6g} {u['J']} ({'estimated' if s.fit.J_estimated else 'given'})",
+        f"# frequency_hz: {'all' if s.frequency_filter is None else f'{s.frequency_filter:g}'}",
+        f"# position: {'measured' if s.data.position_absolute else 'integrated; each segment mean set to 0'}",
+        f"# grid: {grid.shape[0]} theta bins x {grid.shape[1]} theta_dot bins (bin centres); "
+        "f_mean = nan where a bin is empty",
+        "theta,theta_dot,f_mean,count",
+    ]
+    for t, v, f, c in zip(T, V, F, C):
+        lines.append(f"{t:.8g},{v:.8g},{'nan' if not np.isfinite(f) else f'{f:.8g}'},{int(c)}")
+    return _write_text(path, "\n".join(lines) + "\n")
+
+
+def write_npz(s: ForceStateSamples, grid: ForceStateMap, path: Path, source="") -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp(path)
+    u = s.units
+    with open(tmp, "wb") as fh:
+        np.savez(fh, theta=grid.theta, theta_dot=grid.theta_dot, theta_edges=grid.theta_edges,
+                 theta_dot_edges=grid.theta_dot_edges, f_mean=grid.f_mean, count=grid.count,
+                 f_std=grid.f_std, f_filled=grid.f_filled, theta_mean=grid.theta_mean,
+                 theta_dot_mean=grid.theta_dot_mean, J=s.J, J_estimated=s.fit.J_estimated,
+                 frequency_hz=np.nan if s.frequency_filter is None else s.frequency_filter,
+                 rotational=s.rotational, source=str(source),
+                 units=np.array([f"{k}={v}" for k, v in
+                                 (("theta", u["theta"]), ("theta_dot", u["theta_dot"]),
+                                  ("f", u["f"]), ("J", u["J"]))]),
+                 elastic_knots=s.fit.knots, elastic_g=s.fit.g)
+    os.replace(tmp, path)
+    return path
+
+
+def write_map(rec, out_dir, *, frequency_hz=None, J=None, n=(41, 41)) -> list[Path]:
+    """Write the force-state map and its sections for ``rec`` into ``out_dir``:
+    force_state_map.png, stiffness_section.png, damping_section.png,
+    force_state_map.csv and force_state_map.npz. All segments are pooled,
+    or only the sine segments within 3 % of ``frequency_hz``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    s = collect(rec, J=J, frequency_hz=frequency_hz)
+    grid = grid_map(s.q, s.qd, s.f, n=n, fill="hull")
+    stiff = stiffness_section(s)
+    damp = damping_section(s)
+    return [
+        plot_map(s, grid, out / "force_state_map.png"),
+        plot_stiffness(s, stiff, out / "stiffness_section.png"),
+        plot_damping(s, damp, out / "damping_section.png"),
+        write_csv(s, grid, out / "force_state_map.csv", source=rec.source),
+        write_npz(s, grid, out / "force_state_map.npz", source=rec.source),
+    ]
