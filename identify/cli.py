@@ -2,6 +2,7 @@
 
     identify fit RECORDING [--json OUT] [--plots DIR]
     identify map RECORDING --out DIR
+    identify explain RECORDING [--baseline hinge|linear|MODEL.json] [--json OUT] [--report DIR]
 
 Exit status: 0 done; 2 bad input (one line on stderr naming the file and the
 problem); 1 an unexpected internal error (one line; IDENTIFY_DEBUG=1 shows
@@ -73,6 +74,32 @@ def cmd_map(args) -> int:
     return 0
 
 
+def cmd_explain(args) -> int:
+    from .explain import explain, model_from_file
+    from .explain_output import build, summary
+    from .explain_response import response_nrmse
+    rec = _load(args)
+    baseline = args.baseline
+    if baseline not in ("hinge", "linear"):
+        baseline = model_from_file(Path(baseline), fixed=args.fixed)
+    elif args.fixed:
+        raise RecordingError(args.recording, "--fixed needs --baseline MODEL.json")
+    result = explain(rec, baseline=baseline)
+    response = {"response_nrmse_baseline": response_nrmse(rec, result.baseline),
+                "response_nrmse_final": response_nrmse(rec, result.final)}
+    d = build(result, response=response)
+    d["source"] = str(args.recording)
+    print(summary(d, args.recording))
+    if args.json:
+        _atomic_write_text(Path(args.json), json.dumps(d, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    if args.report:
+        from .explain_report import write_report
+        for p in write_report(rec, result, d, Path(args.report)):
+            print(f"wrote {p}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="identify", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -89,6 +116,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_input(p)
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the PNG figures and gridded data")
     p.set_defaults(func=cmd_map)
+    p = sub.add_parser("explain", help="find the physics a model leaves out, model it, show the fit improve")
+    _add_input(p)
+    p.add_argument("--baseline", default="hinge", metavar="hinge|linear|MODEL.json",
+                   help="model to start from: Eq. 3 (default), a linear oscillator, or a model file")
+    p.add_argument("--fixed", action="store_true",
+                   help="with MODEL.json: use its parameters as given instead of refitting them")
+    p.add_argument("--json", metavar="OUT", help="write baseline, findings and final model as JSON")
+    p.add_argument("--report", metavar="DIR", help="write the figures and a short summary")
+    p.set_defaults(func=cmd_explain)
     return ap
 
 

@@ -6,9 +6,14 @@ Everything is decided by held-out evidence. The recording is cut into units
 (its sine segments, or blocks of a long record), the units into folds, and a
 model is scored by its restoring-moment error on each unit when fitted
 without that unit's fold. A candidate is accepted only when it lowers that
-held-out error by at least ``MIN_GAIN`` on average over the units AND does
-so consistently (one-sided t statistic over units of at least ``MIN_T``);
-candidates are added greedily, best first, until none passes.
+held-out error by at least ``MIN_GAIN`` on average over the units AND the
+improvement is significant by a one-sided sign-flip (randomisation) test
+over units, p <= ``MAX_P``: under "no improvement" each unit's relative
+change is as likely negative as positive. The test makes no assumption on
+how the improvement spreads over units (a drift improves the first and last
+segments only). Candidates are added greedily, best first, until none
+passes. Both thresholds were calibrated on recordings with no extra physics
+(benchmarks/explain_calibration.py).
 
 The measurement chain's own structured residuals are kept out the way the
 hinge fit keeps them out: sine dwells are cycle-averaged, every pointwise
@@ -20,6 +25,7 @@ unresolved, are set aside.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy import optimize
@@ -30,9 +36,9 @@ from .conditioning import _hinge_channels, classify_segments, hinge_data
 from .errors import RecordingError
 
 #: Smallest mean relative reduction of held-out error over units that counts.
-MIN_GAIN = 0.01
-#: Smallest consistency over units (one-sided t statistic).
-MIN_T = 3.0
+MIN_GAIN = 0.03
+#: Largest p-value of the one-sided sign-flip test over units.
+MAX_P = 0.01
 MAX_FOLDS = 8
 BLOCKS_PER_RECORD = 16
 
@@ -42,9 +48,57 @@ class Model:
     terms: list
     nl: dict = field(default_factory=dict)
     coef: dict = field(default_factory=dict)
+    #: Coefficients used as given, never refitted (a model "in hand").
+    fixed: dict = field(default_factory=dict)
 
     def copy(self):
-        return Model(list(self.terms), dict(self.nl), dict(self.coef))
+        return Model(list(self.terms), dict(self.nl), dict(self.coef), dict(self.fixed))
+
+
+_EQ3_TERMS = ("inertia", "preload", "viscous_damping", "coulomb_friction", "freeplay")
+
+
+def model_from_file(path, *, fixed=False) -> Model:
+    """A model written by ``identify fit --model-out``, by ``identify explain
+    --json`` (its "final" entry) or by hand:
+    {"terms": [...], "parameters": {column: value}, "nonlinear_parameters": {term: value}}
+    or {"model": "hinge_eq3", "parameters": {"K1": .., ..., "J": ..}}."""
+    import json
+    try:
+        d = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise RecordingError(path, "model file not found") from None
+    except (OSError, ValueError) as e:
+        raise RecordingError(path, f"not a JSON model file ({e})") from None
+    if isinstance(d, dict) and "final" in d:
+        d = d["final"]
+    if not isinstance(d, dict) or "parameters" not in d:
+        raise RecordingError(path, "model file needs a 'parameters' object")
+    p = d["parameters"]
+    if d.get("model") == "hinge_eq3" or "terms" not in d:
+        need = ("K1", "K2", "K3", "s1", "s2", "C1", "Fc", "P", "J")
+        missing = [k for k in need if k not in p]
+        if missing:
+            raise RecordingError(path, f"hinge_eq3 model lacks parameter(s) {', '.join(missing)}")
+        terms = list(_EQ3_TERMS)
+        nl = {"freeplay": (float(p["s1"]), float(p["s2"]))}
+        coef = {k: float(p[k]) for k in ("J", "P", "C1", "Fc", "K1", "K2", "K3")}
+    else:
+        names = {"preload": "preload", "sensor_delay": None}
+        terms = []
+        for t in d["terms"]:
+            if t not in cat.BASELINES["hinge"] + cat.BASELINES["linear"] and t not in {
+                    x.name for x in cat.LEFT_OUT} and not str(t).startswith("sensor_delay"):
+                raise RecordingError(path, f"unknown model term {t!r}")
+            terms.append(t)
+        nl = {}
+        for k, v in d.get("nonlinear_parameters", {}).items():
+            nl[k] = tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else float(v)
+        coef = {k: float(v) for k, v in p.items()}
+    m = Model(terms=terms, nl=nl, coef=coef)
+    if fixed:
+        m.fixed = dict(coef)
+    return m
 
 
 @dataclass
@@ -60,6 +114,10 @@ class Prepared:
     source: str
     rec: object = None
     plan: list = None
+    #: Weight of each kept sample: one over its unit's baseline misfit, so
+    #: every segment counts alike whatever its level (None before the
+    #: baseline is fitted).
+    w: np.ndarray = None
     shifted: dict = field(default_factory=dict)   # channel -> pieces with it advanced
 
 
@@ -163,8 +221,11 @@ def design(pr: Prepared, model: Model):
     return np.column_stack(cols), names
 
 
-def solve(X, y):
-    return solve_normal(X.T @ X, X.T @ y)
+def solve(X, y, w=None):
+    if w is None:
+        return solve_normal(X.T @ X, X.T @ y)
+    Xw = X * w[:, None]
+    return solve_normal(Xw.T @ X, Xw.T @ y)
 
 
 def solve_normal(A, b):
@@ -183,10 +244,14 @@ def fit(pr: Prepared, model: Model, *, refine_breaks=False) -> Model:
     above all, is partly absorbed by break points fitted without it).
     """
     m = model.copy()
-    if "freeplay" in m.terms and ("freeplay" not in m.nl or refine_breaks):
+    if "freeplay" in m.terms and ("freeplay" not in m.nl or refine_breaks) and "K1" not in m.fixed:
         m.nl["freeplay"] = _search_breaks(pr, m, start=m.nl.get("freeplay"))
     X, names = design(pr, m)
-    m.coef = dict(zip(names, solve(X, pr.y)))
+    free = [i for i, n in enumerate(names) if n not in m.fixed]
+    y = pr.y - sum((X[:, i] * m.fixed[n] for i, n in enumerate(names) if n in m.fixed), np.zeros(len(pr.y)))
+    theta = solve(X[:, free], y, pr.w) if free else np.empty(0)
+    m.coef = {**{n: m.fixed[n] for n in names if n in m.fixed},
+              **{names[i]: float(v) for i, v in zip(free, theta)}}
     _update_context(pr, m)
     return m
 
@@ -202,14 +267,16 @@ def _search_breaks(pr, m, start=None):
         start = (s.s1, s.s2)
     s1, s2 = start
 
+    w = pr.w if pr.w is not None else np.ones(len(pr.y))
+
     def cost(z):
         if z[1] <= z[0]:
             return np.inf
         mm = m.copy()
         mm.nl["freeplay"] = tuple(z)
         X, _ = design(pr, mm)
-        r = pr.y - X @ solve(X, pr.y)
-        return r @ r
+        r = pr.y - X @ solve(X, pr.y, pr.w)
+        return r @ (w * r)
 
     gap = s2 - s1
     res = optimize.minimize(cost, [s1, s2], method="Nelder-Mead",
@@ -248,15 +315,23 @@ def _update_context(pr, m):
 def heldout_residuals(pr: Prepared, model: Model):
     """Residual of every kept sample predicted by the model fitted without
     its fold (nonlinear parameters as fitted on all data)."""
-    X, _ = design(pr, model)
-    A = X.T @ X
-    b = X.T @ pr.y
-    r = np.empty(len(pr.y))
+    X, names = design(pr, model)
+    free = [i for i, n in enumerate(names) if n not in model.fixed]
+    y = pr.y - sum((X[:, i] * model.fixed[n] for i, n in enumerate(names) if n in model.fixed),
+                   np.zeros(len(pr.y)))
+    if not free:
+        return y
+    X = X[:, free]
+    w = pr.w if pr.w is not None else np.ones(len(y))
+    Xw = X * w[:, None]
+    A = Xw.T @ X
+    b = Xw.T @ y
+    r = np.empty(len(y))
     for k in range(pr.n_folds):
         te = pr.fold == k
         Xt = X[te]
-        theta = solve_normal(A - Xt.T @ Xt, b - Xt.T @ pr.y[te])
-        r[te] = pr.y[te] - Xt @ theta
+        theta = solve_normal(A - Xw[te].T @ Xt, b - Xw[te].T @ y[te])
+        r[te] = y[te] - Xt @ theta
     return r
 
 
@@ -288,10 +363,25 @@ class Trial:
     unit_mse: np.ndarray
     gain: float
     t: float
+    p: float = 1.0
 
     @property
     def accepted(self):
-        return self.gain >= MIN_GAIN and self.t >= MIN_T
+        return self.gain >= MIN_GAIN and self.p <= MAX_P
+
+
+def sign_flip_p(d, *, n_draws=20000, seed=0):
+    """One-sided p-value that the mean of ``d`` is this large by chance when
+    each element's sign is equally likely either way (exact for <= 16)."""
+    d = np.asarray(d, float)
+    n = len(d)
+    obs = d.mean()
+    if n <= 16:
+        signs = ((np.arange(1 << n)[:, None] >> np.arange(n)) & 1) * 2 - 1
+    else:
+        signs = np.random.default_rng(seed).choice([-1, 1], size=(n_draws, n))
+    means = (signs * np.abs(d)).mean(axis=1)
+    return float(np.mean(means >= obs - 1e-15))
 
 
 def candidates(pr: Prepared, model: Model):
@@ -363,20 +453,30 @@ def try_term(pr, model, term, grid, base_unit):
         m.nl[term] = _search_nl(pr, m, term, grid)
     m = fit(pr, m)
     um = unit_mse(pr, heldout_residuals(pr, m))
+    return _trial(term, m, um, base_unit)
+
+
+def _trial(term, m, um, base_unit):
+    """Score a candidate by each unit's relative change of held-out error:
+    its mean is the gain, the sign-flip test on them the significance. The
+    fit weights every unit by its own baseline misfit, so a relative change
+    is what the fit itself trades between units."""
     d = 1.0 - um / base_unit
     gain = float(np.mean(d))
     t = float(gain / (np.std(d, ddof=1) / np.sqrt(len(d)) + 1e-300)) if len(d) > 1 else 0.0
-    return Trial(term=term, model=m, unit_mse=um, gain=gain, t=t)
+    return Trial(term=term, model=m, unit_mse=um, gain=gain, t=t, p=sign_flip_p(d))
 
 
 def _search_nl(pr, m, term, grid):
     """The nonlinear parameter by in-sample cost on a log grid, refined
     between the neighbours of the best grid point."""
+    w = pr.w if pr.w is not None else np.ones(len(pr.y))
+
     def cost(g):
         m.nl[term] = g
         X, _ = design(pr, m)
-        r = pr.y - X @ solve(X, pr.y)
-        return r @ r
+        r = pr.y - X @ solve(X, pr.y, pr.w)
+        return r @ (w * r)
 
     costs = [cost(g) for g in grid]
     k = int(np.argmin(costs))
@@ -401,6 +501,10 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
     pr = prepare(rec)
     model = Model(list(cat.BASELINES[baseline])) if isinstance(baseline, str) else baseline
     model = fit(pr, model)
+    # Weights from the baseline's in-sample misfit per unit, then refit.
+    mse_u = unit_mse(pr, residual(pr, model))
+    pr.w = 1.0 / np.maximum(mse_u, 1e-12 * max(mse_u.max(), 1e-300))[pr.unit]
+    model = fit(pr, model)
     base = model
     base_unit = unit_mse(pr, heldout_residuals(pr, model))
     cur_unit = base_unit
@@ -412,8 +516,8 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
         if not ok:
             break
         best = max(ok, key=lambda t: t.gain)
-        best.model = fit(pr, best.model, refine_breaks=True)
-        best.unit_mse = unit_mse(pr, heldout_residuals(pr, best.model))
+        refit = fit(pr, best.model, refine_breaks=True)
+        best = _trial(best.term, refit, unit_mse(pr, heldout_residuals(pr, refit)), cur_unit)
         steps.append((best, model, cur_unit))
         model, cur_unit = best.model, best.unit_mse
     return Result(prepared=pr, baseline=base, final=model, steps=steps, trials=rounds,

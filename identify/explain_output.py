@@ -100,12 +100,14 @@ def _piece_of_unit(pr):
     return out
 
 
-def evidence(trial: ex.Trial, n_units: int, params: dict) -> str:
-    better = int(np.sum(trial.unit_mse < trial.unit_mse.mean() * 0 + trial.unit_mse))  # placeholder
-    return (f"Adding {physics_name(trial.term)} lowers the held-out restoring-force error by "
-            f"{100 * trial.gain:.1f} % on average over {n_units} held-out units (t = {trial.t:.1f}, "
-            f"threshold {100 * ex.MIN_GAIN:.0f} % and t >= {ex.MIN_T:g}); "
-            + _param_text(trial.term, params) + ".")
+def evidence(trial: ex.Trial, n_units: int, params: dict, runner_up=None) -> str:
+    text = (f"Adding {physics_name(trial.term)} lowers the held-out restoring-force error by "
+            f"{100 * trial.gain:.1f} % on average over {n_units} held-out units "
+            f"(sign-flip p = {trial.p:.1g}); " + _param_text(trial.term, params))
+    if runner_up is not None:
+        text += (f"; the closest alternative, {runner_up.term.replace(':', ' on ')}, "
+                 f"explains {100 * runner_up.gain:.1f} %")
+    return text + "."
 
 
 def _param_text(term, p):
@@ -134,19 +136,22 @@ def build(result: ex.Result, *, response=None) -> dict:
                         "nrmse": ex.nrmse(pr, result.baseline),
                         "nrmse_heldout": ex.nrmse(pr, result.baseline, base_r)},
            "findings": [], "units": _units(rot)}
-    for trial, before, _ in result.steps:
+    for k, (trial, before, _) in enumerate(result.steps):
         params = term_parameters(trial.term, trial.model, rot)
+        others = sorted((t for t in result.trials[k] if t.term != trial.term
+                         and physics_name(t.term) != physics_name(trial.term)), key=lambda t: -t.gain)
+        runner_up = others[0] if others else None
         before_h = ex.heldout_residuals(pr, before)
         after_h = ex.heldout_residuals(pr, trial.model)
         out["findings"].append({
             "physics": physics_name(trial.term),
-            "evidence": evidence(trial, pr.n_units, params),
+            "evidence": evidence(trial, pr.n_units, params, runner_up),
             "where": where(pr, before, trial.model),
             "parameters": {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in params.items()},
             "nrmse_before": ex.nrmse(pr, before), "nrmse_after": ex.nrmse(pr, trial.model),
             "heldout_nrmse_before": ex.nrmse(pr, before, before_h),
             "heldout_nrmse_after": ex.nrmse(pr, trial.model, after_h),
-            "heldout_gain": trial.gain, "t": trial.t})
+            "heldout_gain": trial.gain, "p_value": trial.p, "t": trial.t})
     final = result.final
     fr = ex.heldout_residuals(pr, final)
     out["final"] = {"terms": [physics_name(t) for t in final.terms],
@@ -157,9 +162,9 @@ def build(result: ex.Result, *, response=None) -> dict:
     if response is not None:
         out["final"].update(response)
     out["rule"] = (f"a term is accepted when it lowers the held-out restoring-force error by at least "
-                   f"{100 * ex.MIN_GAIN:.0f} % on average over held-out units (segments or blocks, "
-                   f"{pr.n_folds}-fold cross-validation) with a one-sided t statistic over units of at "
-                   f"least {ex.MIN_T:g}")
+                   f"{100 * ex.MIN_GAIN:.0f} % on average over {pr.n_units} held-out units (segments or "
+                   f"blocks, {pr.n_folds}-fold cross-validation) and a one-sided sign-flip test over "
+                   f"the units gives p <= {ex.MAX_P:g}")
     return out
 
 
