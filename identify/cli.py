@@ -89,6 +89,10 @@ def cmd_explain(args) -> int:
                 "response_nrmse_final": response_nrmse(rec, result.final)}
     d = build(result, response=response)
     d["source"] = str(args.recording)
+    from .trends import frequency_trends
+    trend = frequency_trends(rec)
+    if trend is not None:
+        d["trends"] = [trend]
     print(summary(d, args.recording))
     if args.json:
         _atomic_write_text(Path(args.json), json.dumps(d, indent=2) + "\n")

@@ -364,10 +364,11 @@ class Trial:
     gain: float
     t: float
     p: float = 1.0
+    at_edge: bool = False   # nonlinear parameter on the edge of its grid
 
     @property
     def accepted(self):
-        return self.gain >= MIN_GAIN and self.p <= MAX_P
+        return self.gain >= MIN_GAIN and self.p <= MAX_P and not self.at_edge
 
 
 def sign_flip_p(d, *, n_draws=20000, seed=0):
@@ -449,11 +450,17 @@ def try_term(pr, model, term, grid, base_unit):
         m.terms = [t for t in m.terms if t != "linear_stiffness"] + ["freeplay"]
     else:
         m.terms.append(term)
+    at_edge = False
     if grid is not None:
         m.nl[term] = _search_nl(pr, m, term, grid)
+        # An optimum on the edge of the grid is not located: the data ask for
+        # something outside the catalogue entry's range, not for this entry.
+        at_edge = not (grid[0] * 1.02 < m.nl[term] < grid[-1] / 1.02)
     m = fit(pr, m)
     um = unit_mse(pr, heldout_residuals(pr, m))
-    return _trial(term, m, um, base_unit)
+    tr = _trial(term, m, um, base_unit)
+    tr.at_edge = at_edge
+    return tr
 
 
 def _trial(term, m, um, base_unit):
@@ -520,5 +527,15 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
         best = _trial(best.term, refit, unit_mse(pr, heldout_residuals(pr, refit)), cur_unit)
         steps.append((best, model, cur_unit))
         model, cur_unit = best.model, best.unit_mse
+    # A linear baseline's offset is only a constant; once free play is
+    # found it is the hinge's preload, and it is named when the data need it:
+    # taking it out must cost as much held-out error as a finding must gain.
+    if "offset" in base.terms and "freeplay" in model.terms:
+        without = fit(pr, Model([t for t in model.terms if t != "offset"], dict(model.nl)))
+        um_without = unit_mse(pr, heldout_residuals(pr, without))
+        tr = _trial("offset", model, cur_unit, um_without)
+        if tr.accepted:
+            steps.append((tr, without, um_without))
+            rounds.append([tr])
     return Result(prepared=pr, baseline=base, final=model, steps=steps, trials=rounds,
                   base_unit=base_unit)

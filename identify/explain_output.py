@@ -189,5 +189,10 @@ def summary(d: dict, source: str) -> str:
     if "response_nrmse_baseline" in fin:
         lines.append(f"response: simulated vs recorded NRMSE {100 * fin['response_nrmse_baseline']:.2f} % "
                      f"(baseline) -> {100 * fin['response_nrmse_final']:.2f} % (final)")
+    for tr in d.get("trends", []):
+        if tr.get("indicates"):
+            lines.append(f"trend: {tr['evidence']} -> indicates {tr['indicates']}")
+        elif "exponent" in tr:
+            lines.append(f"trend: {tr['evidence']}")
     lines.append("rule: " + d["rule"])
     return "\n".join(lines)

@@ -129,7 +129,9 @@ def fit_group(gd: GroupData, source, *, label="", n_boot=100, seed=0, fixed_J=No
     if not gd.derivers:
         raise RecordingError(source, f"{label}: no sine segment holds two whole cycles")
     q, qd, qdd, load, seg = gd.arrays()
-    if len(q) < 100:
+    # Nine parameters need a few samples each (one averaged 50 Hz cycle at
+    # 2.5 kS/s holds 50).
+    if len(q) < 40:
         raise RecordingError(source, f"{label or 'segments'}: only {len(q)} usable samples after "
                              "setting aside velocity reversals; need longer or stronger excitation")
     offsets = None

@@ -84,6 +84,9 @@ def test_linear_baseline_discovers_freeplay_and_friction():
     assert abs(fp["s1"] - h.s1) < 0.05 * gap and abs(fp["s2"] - h.s2) < 0.05 * gap
     fc = next(x for x in f if x["physics"] == "coulomb_friction")["parameters"]["Fc"]
     assert fc == pytest.approx(h.Fc, rel=0.15)
+    # The linear model's offset turns out to be the hinge's preload.
+    assert names[2:] == ["preload"], names
+    assert f[2]["parameters"]["P"] == pytest.approx(h.P, abs=0.1 * h.Fc)
 
 
 def test_cli_explain_json(tmp_path):
@@ -113,3 +116,21 @@ def test_cli_explain_bad_model_file(tmp_path):
                        capture_output=True, text=True)
     assert p.returncode == 2 and "m.json" in p.stderr and "K2" in p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_table1_trend_indicates_hysteresis():
+    """The paper's own observation: per-frequency fits with C1 falling with
+    frequency (Table 1). explain says which physics that trend indicates."""
+    from identify.trends import frequency_trends
+    rec = make_stepped_sine(params=paper_hinge, levels=LEVELS, sample_rate_hz=2500.0,
+                            chain=SensorChain(noise_frac=0.01), seed=51, order=ORDER)
+    tr = frequency_trends(rec, n_boot=10)
+    assert tr["indicates"] == "hysteresis"
+    assert tr["exponent"] == pytest.approx(-0.39, abs=0.08)
+    assert "hysteresis" in tr["evidence"]
+
+
+def test_no_trend_on_a_single_hinge():
+    from identify.trends import frequency_trends
+    tr = frequency_trends(concealed(seed=52), n_boot=10)
+    assert tr["indicates"] is None
