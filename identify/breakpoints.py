@@ -39,48 +39,77 @@ class BreakpointProblem:
     the solution is then that value).
     """
 
+    #: Above this many samples the problem is built on fine position bins
+    #: (BINS of them) instead of single samples: break points then fall on
+    #: bin edges, 1/BINS of the position range apart, and building the sums
+    #: needs no sort and no N-row table.
+    BIN_ABOVE = 200_000
+    BINS = 1 << 16
+
     def __init__(self, q, qd, qdd, load, weights=None, *, fixed_J=None, min_count=None,
                  noise=None):
         q = np.asarray(q, float)
-        order = np.argsort(q, kind="stable")
-        self.order = order
-        self.x = q[order]
+        n = len(q)
         self.fixed_J = fixed_J
         y = np.asarray(load, float)
         if fixed_J is not None:
             y = y - fixed_J * np.asarray(qdd, float)
+        self.q = q
         self.G = np.column_stack([np.asarray(qdd, float), np.ones_like(q), np.asarray(qd, float),
-                                  np.sign(qd)])[order]
-        self.y = y[order]
-        n = len(q)
+                                  np.sign(qd)])
+        self.y = y
         self.min_count = min_count if min_count is not None else max(20, int(0.003 * n))
         # Per-sample noise (co)variances of the regressors, for bias
         # compensation: keys qdd, qd, q, q_qdd.
-        z = np.zeros(n)
         nz = noise or {}
-        self.noise = np.column_stack([np.broadcast_to(np.asarray(nz.get(k, z), float), (n,))
-                                      for k in ("qdd", "qd", "q", "q_qdd")])[order]
+        self.noise = [None if k not in nz else np.broadcast_to(np.asarray(nz[k], float), (n,))
+                      for k in ("qdd", "qd", "q", "q_qdd")]
+        if n > self.BIN_ABOVE:
+            lo, hi = float(q.min()), float(q.max())
+            width = (hi - lo) / self.BINS or 1.0
+            self.unit = np.minimum(((q - lo) / width).astype(np.int64), self.BINS - 1)
+            self.x = lo + width * np.arange(self.BINS)   # left edge of each bin
+        else:
+            order = np.argsort(q, kind="stable")
+            self.unit = np.empty(n, np.int64)
+            self.unit[order] = np.arange(n)
+            self.x = q[order]
         self.set_weights(weights)
 
     def set_weights(self, weights):
         """(Re)build the prefix sums for per-sample weights (original order)."""
-        w = np.ones(len(self.x)) if weights is None else np.asarray(weights, float)[self.order]
+        n = len(self.q)
+        unweighted = weights is None
+        w = np.ones(n) if unweighted else np.asarray(weights, float)
         self.w = w
-        x, G, y = self.x, self.G, self.y
-        wx = w * x
-        cols = [w, wx, wx * x]
-        cols += [w[:, None] * G, wx[:, None] * G]
-        cols += [w * y, wx * y]
-        flat = np.column_stack([cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6],
-                                w[:, None] * self.noise])
-        self.P = np.vstack([np.zeros(flat.shape[1]), np.cumsum(flat, axis=0)])
-        self.GtG = (G * w[:, None]).T @ G
-        nsum = w @ self.noise
-        self.GtG[0, 0] -= nsum[0]
-        self.GtG[2, 2] -= nsum[1]
-        self.Gty = (G * w[:, None]).T @ y
-        self.yty = float(np.sum(w * y * y))
-        self.count = np.concatenate([[0], np.cumsum(w > 0)])
+        q, G, y = self.q, self.G, self.y
+        wx = q if unweighted else w * q
+        wG = G if unweighted else G * w[:, None]
+        cols = [None if unweighted else w, wx, wx * q] + [wG[:, j] for j in range(4)]
+        cols += [wx * G[:, j] for j in range(4)] + [wG[:, 1] * y, wx * y]
+        cols += [None if c is None else (c if unweighted else w * c) for c in self.noise]
+        m = len(self.x)
+        sums = np.zeros((m, len(cols)))
+        for j, c in enumerate(cols):
+            if j == 0 and c is None:
+                sums[:, j] = np.bincount(self.unit, minlength=m)
+            elif c is not None:
+                sums[:, j] = np.bincount(self.unit, weights=c, minlength=m)
+        self.P = np.vstack([np.zeros(len(cols)), np.cumsum(sums, axis=0)])
+        self.GtG = wG.T @ G
+        for j, k in ((0, 0), (1, 2)):
+            if self.noise[j] is not None:
+                self.GtG[k, k] -= w @ self.noise[j]
+        self.Gty = wG.T @ y
+        self.yty = float(np.dot(wG[:, 1] * y, y))
+        cnt = sums[:, 0] if unweighted else np.bincount(self.unit, weights=(w > 0).astype(float), minlength=m)
+        self.count = np.concatenate([[0], np.cumsum(cnt)])
+
+    def quantiles(self, probs):
+        """Positions below which the given shares of the weighted samples lie."""
+        c = self.count[1:]
+        idx = np.searchsorted(c, np.asarray(probs) * c[-1])
+        return self.x[np.minimum(idx, len(self.x) - 1)]
 
     # Column offsets into the prefix table.
     _W, _WX, _WXX, _G, _XG, _Y, _XY, _NQ, _NQA = 0, 1, 2, 3, 7, 11, 12, 15, 16
@@ -179,8 +208,7 @@ class BreakpointProblem:
         around a known solution (used by the bootstrap).
         """
         if window is None:
-            pos = self.w > 0
-            xlo, xhi = np.quantile(self.x[pos], [lo_q, hi_q])
+            xlo, xhi = self.quantiles([lo_q, hi_q])
             g = np.linspace(xlo, xhi, n_grid)
             S1, S2 = np.meshgrid(g, g, indexing="ij")
             sel = S1 < S2
