@@ -59,15 +59,24 @@ def _hinge_channels(rec: Recording):
     rotational = L is not None or (has_rot and not has_tr)
     out = {}
     for tr, rot in _ROT.items():
-        if rotational:
-            if rot in ch:
-                out[rot] = np.asarray(ch[rot], float)
-            elif tr in ch:
-                # theta = x/L, M = F*L
-                out[rot] = np.asarray(ch[tr], float) * (L if tr == "force" else 1.0 / L)
-        elif tr in ch:
-            out[rot] = np.asarray(ch[tr], float)
+        name = rot if rot in ch else tr
+        if name not in ch or (not rotational and name == rot):
+            continue
+        x = _undo_latency(rec, name, np.asarray(ch[name], float))
+        if rotational and name == tr:
+            x = x * (L if tr == "force" else 1.0 / L)  # theta = x/L, M = F*L
+        out[rot] = x
     return out, rotational
+
+
+def _undo_latency(rec, name, x):
+    """A sensor's documented latency (calibration ``latency_s``, e.g. a laser
+    head's processing delay) is undone before the channels are combined: a
+    known lag left in would look like negative damping."""
+    lat = float(rec.calibration.get(name, {}).get("latency_s", 0.0) or 0.0)
+    if lat <= 0 or not np.isfinite(lat):
+        return x
+    return spectral.advance(x, lat * rec.sample_rate_hz)
 
 
 def classify_segments(rec: Recording, load: np.ndarray | None = None) -> list[Segment]:

@@ -414,11 +414,8 @@ def _shifted_pieces(pr, channel):
     if channel not in pr.shifted:
         from dataclasses import replace
         rec = pr.rec
-        x = rec.channels[channel]
-        n = len(x)
-        X = np.fft.rfft(np.concatenate([x, x[::-1]]))
-        f = np.fft.rfftfreq(2 * n, 1.0)
-        adv = np.fft.irfft(X * np.exp(2j * np.pi * f * DELAY_STEP_SAMPLES), 2 * n)[:n]
+        from .spectral import advance
+        adv = advance(rec.channels[channel], DELAY_STEP_SAMPLES)
         shifted = replace(rec, channels={**rec.channels, channel: adv})
         pr.shifted[channel] = _pieces(shifted, pr.plan, keeps=[p.keep for p in pr.ctx.pieces])[0]
     return pr.shifted[channel]

@@ -195,17 +195,11 @@ def _amplitude(p) -> float:
 # Labels
 # --------------------------------------------------------------------------
 
-def _model_name(model: ex.Model, base: ex.Model | None = None) -> str:
-    if base is None:
-        return " + ".join(physics_name(t) for t in model.terms)
-    added = [physics_name(t) for t in model.terms if t not in base.terms]
-    return "baseline + " + " + ".join(added) if added else "baseline"
-
-
-def _finding_label(result) -> str:
-    if not result.steps:
-        return "final = baseline (no finding)"
-    return "final: + " + ", ".join(physics_name(t.term) for t, _, _ in result.steps)
+def _term_label(term: str) -> str:
+    """Catalogue name, with the channel of a sensor delay."""
+    if term.startswith("sensor_delay:"):
+        return f"sensor_delay ({term.split(':', 1)[1]})"
+    return physics_name(term)
 
 
 def _rms(x):
@@ -280,7 +274,7 @@ def plot_residual_map(M: _Models, path: Path) -> Path:
     axes = [fig.add_subplot(gs[0, 0])]
     axes += [fig.add_subplot(gs[0, c], sharex=axes[0], sharey=axes[0]) for c in (1, 2)]
     cax = fig.add_subplot(gs[0, 3])
-    added = ", ".join(physics_name(t.term) for t, _, _ in M.result.steps)
+    added = ", ".join(_term_label(t.term) for t, _, _ in M.result.steps)
     panels = [(g0, f"before: baseline\nRMS residual {_rms(r0):.3g} {lab['f_unit']}"),
               (g1, (f"after: baseline + {added}" if M.found else "after: nothing added (= baseline)")
                + f"\nRMS residual {_rms(r1):.3g} {lab['f_unit']}"),
@@ -341,6 +335,23 @@ def plot_residual_map(M: _Models, path: Path) -> Path:
 # 2. Residual against time and segment
 # --------------------------------------------------------------------------
 
+def _group_frequencies(f, rel=0.01):
+    """Each frequency replaced by the mean of those within ``rel`` of it
+    (one nominal frequency measured a little differently per segment)."""
+    f = np.asarray(f, float).copy()
+    fin = np.flatnonzero(np.isfinite(f))
+    order = fin[np.argsort(f[fin])]
+    group = []
+    for i in order:
+        if group and f[i] > f[group[0]] * (1 + rel):
+            f[group] = np.mean(f[group])
+            group = []
+        group.append(i)
+    if group:
+        f[group] = np.mean(f[group])
+    return f
+
+
 def plot_residual_time(M: _Models, path: Path) -> Path:
     plt = _plt()
     pr = M.pr
@@ -350,8 +361,8 @@ def plot_residual_time(M: _Models, path: Path) -> Path:
     t = np.array([row["t"] for _, row in rows])
     b = np.sqrt(np.array([M.um["before"][u] for u, _ in rows]))
     a = np.sqrt(np.array([M.um["after"][u] for u, _ in rows]))
-    freqs = np.array([row["f"] for _, row in rows])
-    by_freq = np.isfinite(freqs).sum() >= 2 and len(np.unique(np.round(freqs[np.isfinite(freqs)], 2))) >= 2
+    freqs = _group_frequencies(np.array([row["f"] for _, row in rows]))
+    by_freq = len(np.unique(freqs[np.isfinite(freqs)])) >= 2
 
     n_ax = 2 if by_freq else 1
     fig, axes = plt.subplots(n_ax, 1, figsize=(13.5, 4.6 * n_ax + 1.2), squeeze=False)
@@ -388,12 +399,12 @@ def plot_residual_time(M: _Models, path: Path) -> Path:
         ax2 = axes[1, 0]
         fin = np.isfinite(freqs)
         lev = np.array([row["level"] for _, row in rows])
-        uf = np.unique(np.round(freqs[fin], 3))
+        uf = np.unique(freqs[fin])
         # Spread the points of one frequency a little, by level, to see them.
         span = (uf.max() - uf.min()) if len(uf) > 1 else 1.0
         jit = np.zeros(len(freqs))
         for f in uf:
-            s = np.flatnonzero(fin & (np.round(freqs, 3) == f))
+            s = np.flatnonzero(fin & (freqs == f))
             order = np.argsort(lev[s])
             jit[s[order]] = np.linspace(-0.012, 0.012, len(s)) * span if len(s) > 1 else 0.0
         for key, colour, name in ser:
@@ -404,7 +415,7 @@ def plot_residual_time(M: _Models, path: Path) -> Path:
             else:
                 ax2.scatter(freqs[fin] + jit[fin], v[fin], s=22, marker="s", color=colour, label=name)
             for f in uf:
-                sel = fin & (np.round(freqs, 3) == f)
+                sel = fin & (freqs == f)
                 ax2.plot([f - 0.02 * span, f + 0.02 * span], [np.sqrt(np.mean(v[sel] ** 2))] * 2,
                          color=colour, lw=2.5)
         ax2.plot([], [], color="0.4", lw=2.5, label="RMS over the frequency's segments")
@@ -497,7 +508,7 @@ def plot_residual_spectrum(M: _Models, path: Path) -> Path:
     wb, wa = _welch(M, "before"), _welch(M, "after")
     panels = (2 if hb else 0) + (1 if wb is not None else 0)
     npan = max(panels, 1)
-    fig, axes = plt.subplots(1, npan, figsize=(6.3 * npan + 0.8, 5.9), squeeze=False)
+    fig, axes = plt.subplots(1, npan, figsize=(max(6.3 * npan + 0.8, 10.0), 5.9), squeeze=False)
     axes = list(axes[0])
     if hb:
         kk = np.arange(1, N_HARMONICS + 1)
@@ -567,13 +578,15 @@ def plot_residual_spectrum(M: _Models, path: Path) -> Path:
     whole = [_rms(np.concatenate(M.full[k])) for k in ("before", "after")]
     kept = [_rms(M.r[k]) for k in ("before", "after")]
     fig.suptitle(f"Residual {lab['f_name']} spectrum, before and after", fontsize=12.5, y=0.975)
-    fig.text(0.5, 0.895,
-             "residual over each whole averaged cycle (or raw stretch), the samples the search sets aside "
-             "(near reversals and sticking) set to zero;\nthey carry the stick phase, which no catalogue term "
-             f"models (RMS residual over every sample {whole[0]:.3g} -> {whole[1]:.3g} {lab['f_unit']}, "
-             f"over the compared ones {kept[0]:.3g} -> {kept[1]:.3g} {lab['f_unit']})",
-             ha="center", va="center", fontsize=8.8, color="0.25")
-    fig.subplots_adjust(left=0.07 if npan > 1 else 0.12, right=0.98, top=0.78, bottom=0.11, wspace=0.3)
+    import textwrap
+    note = ("residual over each whole averaged cycle (or raw stretch), the samples the search sets aside "
+            "(near reversals and sticking) set to zero; they carry the stick phase, which no catalogue term "
+            f"models (RMS residual over every sample {whole[0]:.3g} -> {whole[1]:.3g} {lab['f_unit']}, "
+            f"over the compared ones {kept[0]:.3g} -> {kept[1]:.3g} {lab['f_unit']})")
+    W = fig.get_figwidth()
+    fig.text(0.5, 0.895, textwrap.fill(note, width=int(W * 15.5)), ha="center", va="center",
+             fontsize=8.8, color="0.25")
+    fig.subplots_adjust(left=0.07 if npan > 1 else 0.1, right=0.98, top=0.78, bottom=0.11, wspace=0.3)
     return _save_fig(fig, path)
 
 
@@ -613,7 +626,7 @@ def _representative(M: _Models, rec, k=3):
         order = sorted(cands, key=lambda c: -c["gain"])
         chosen, seen = [], set()
         for c in order:
-            key = round(c["f0"], 2) if np.isfinite(c["f0"]) else None
+            key = f"{c['f0']:.3g}" if np.isfinite(c["f0"]) else None
             if key in seen:
                 continue
             chosen.append(c)
@@ -676,10 +689,16 @@ def plot_response(M: _Models, rec, path: Path, d: dict | None = None) -> Path:
     stretches = _representative(M, rec) if problem is None else []
     if problem is None and not stretches:
         problem = "no segment to simulate"
+    if problem is None:
+        q_try = (float(np.min(ch[ref_name])), float(np.max(ch[ref_name]))) if ref_name == "angle" else (-1.0, 1.0)
+        if all(to_simulation(m, q_try) is None for m in ((M.base, M.final) if M.found else (M.base,))):
+            problem = ("the " + ("models have" if M.found else "model has") + " no positive inertia J, "
+                       "so the recorded moment cannot drive a simulation of "
+                       + ("them" if M.found else "it"))
     if problem is not None:
-        fig, ax = plt.subplots(figsize=(10, 3))
-        ax.text(0.5, 0.5, f"Response check not possible: {problem}.", ha="center", va="center",
-                fontsize=12, transform=ax.transAxes)
+        fig, ax = plt.subplots(figsize=(12, 3.2))
+        ax.text(0.5, 0.5, f"Response check not possible:\n{problem}.", ha="center", va="center",
+                fontsize=13, transform=ax.transAxes)
         ax.set_axis_off()
         return _save_fig(fig, path)
 
@@ -712,7 +731,7 @@ def plot_response(M: _Models, rec, path: Path, d: dict | None = None) -> Path:
             s0 = max(first, last + 1 - int(round(n_cyc * fs / c["f0"])))
         else:
             nw = int(RAW_WINDOW_S * fs)
-            s0 = max(first, last + 1 - nw)
+            s0 = max(first, (first + last) // 2)
         w0 = max(first, last + 1 - nw)
         t = (np.arange(w0, last + 1)) / fs + rec.start_time_s
         y_st = ref[s0:last + 1]
@@ -747,6 +766,9 @@ def plot_response(M: _Models, rec, path: Path, d: dict | None = None) -> Path:
             else:
                 ax_e.plot(t, scale * e[w0 - s0:], ls, color=colour, lw=1.0, label=lbl)
             titles.append(f"{name} {100 * nr:.1f} %")
+        if not ax_e.lines:
+            ax_e.text(0.5, 0.5, "no simulation to compare", ha="center", va="center",
+                      transform=ax_e.transAxes, color="0.3")
         ax_r.set_ylabel(ylab)
         ax_r.grid(True, alpha=0.3)
         ax_r.ticklabel_format(axis="x", useOffset=False)
@@ -774,9 +796,11 @@ def plot_response(M: _Models, rec, path: Path, d: dict | None = None) -> Path:
     H = fig.get_figheight()
     fig.suptitle(f"Simulated against recorded response: the recorded {lab['f_name'].split()[-1]} "
                  f"driven through each model", fontsize=12.5, y=1 - 0.12 / H, va="top")
-    sub = (f"the segments where the final model gains most on held-out data (last {RESPONSE_CYCLES} cycles shown); "
-           "NRMSE over the segment's second half" if M.found else
-           f"lowest, middle and highest level (last {RESPONSE_CYCLES} cycles shown); NRMSE over the segment's second half")
+    raw_rows = any(not np.isfinite(c["f0"]) for c in stretches)
+    shown = ", ".join(x for x, on in ((f"last {RESPONSE_CYCLES} cycles of a sine segment", periodic_rows),
+                                      (f"last {RAW_WINDOW_S:g} s of a raw stretch", raw_rows)) if on)
+    sub = (("the segments where the final model gains most on held-out data" if M.found
+            else "lowest, middle and highest level") + f" ({shown} shown); NRMSE over the segment's second half")
     if ref_name == "angle":
         sub += ("\nsimulated rotation shifted to the recorded mean over that half (a friction hinge can settle "
                 "anywhere in its gap)")
@@ -799,27 +823,35 @@ def plot_response(M: _Models, rec, path: Path, d: dict | None = None) -> Path:
 
 def _param_units(rotational: bool) -> dict:
     if rotational:
-        q, f, J = "rad", "N*m", "kg*m^2"
+        q, f, J = "rad", "N·m", "kg·m²"
     else:
         q, f, J = "m", "N", "kg"
-    return {"k3": f"{f}/{q}^3", "c2": f"{f}*s^2/{q}^2", "Fh": f, "pre_sliding_stiffness": f"{f}/{q}",
-            "rate_per_unit": f"1/{q}", "stiffness_change": "", "frequency_hz": "Hz",
-            "modal_inertia": J, "mode_inertia": J, "damping_ratio": "", "delay_s": "s",
+    return {"k3": f"{f}/{q}³", "c2": f"{f}·s²/{q}²", "Fh": f, "pre_sliding_stiffness": f"{f}/{q}",
+            "rate_per_unit": f"1/{q}", "frequency_hz": "Hz", "modal_inertia": J, "mode_inertia": J,
             "s1": q, "s2": q, "K1": f"{f}/{q}", "K2": f"{f}/{q}", "K3": f"{f}/{q}", "K": f"{f}/{q}",
-            "Fc": f, "C1": f"{f}*s/{q}", "P": f, "J": J}
+            "Fc": f, "C1": f"{f}·s/{q}", "P": f, "J": J}
 
 
 def _fmt_param(name, v, units) -> str:
     if isinstance(v, str):
         return f"{name} = {v}"
+    if not isinstance(v, (int, float, np.floating)):
+        return f"{name} = {v}"
     if name == "stiffness_change":
-        return f"stiffness change {100 * v:+.2f} % (start to end)"
+        return f"stiffness change {100 * v:+.2f} % from start to end"
     if name == "delay_s":
-        return f"delay = {1e3 * v:.3f} ms"
+        return f"delay {1e3 * v:.3f} ms"
     if name == "damping_ratio":
         return f"damping ratio {v:g} (assumed)"
     u = units.get(name, "")
     return f"{name} = {v:.4g}" + (f" {u}" if u else "")
+
+
+def _params_text(params: dict, units) -> str:
+    p = dict(params)
+    p.pop("model", None)
+    head = f"{p.pop('channel')} channel: " if "channel" in p else ""
+    return head + "; ".join(_fmt_param(k, v, units) for k, v in p.items())
 
 
 NO_FINDING = ("No missing physics: the recording holds nothing the baseline cannot explain "
@@ -829,89 +861,123 @@ NO_FINDING = ("No missing physics: the recording holds nothing the baseline cann
 def _best_rejected(result, k=3):
     if not result.trials:
         return []
-    last = result.trials[-1]
-    rej = [t for t in last if not t.accepted]
+    rej = [t for t in result.trials[-1] if not t.accepted]
     return sorted(rej, key=lambda t: -t.gain)[:k]
+
+
+def _pct(x):
+    return "n/a" if x is None else f"{100 * x:.2f} %"
+
+
+def _significance(f) -> str:
+    parts = []
+    if f.get("p_value") is not None:
+        p = f["p_value"]
+        parts.append("p < 0.0001" if p < 1e-4 else f"p = {p:.2g}")
+    if f.get("t") is not None:
+        parts.append(f"t = {f['t']:.1f}")
+    return ", ".join(parts) or "-"
 
 
 def summary_markdown(rec, result, d: dict, figures: list[str]) -> str:
     rot = result.prepared.ctx.rotational
     units = _param_units(rot)
-    source = d.get("source", getattr(rec, "source", ""))
+    force = "restoring moment" if rot else "restoring force"
+    source = d.get("source") or getattr(rec, "source", "")
     L = [f"# identify explain: {source}", ""]
     fnd = d["findings"]
     base = d["baseline"]
     fin = d["final"]
+    resp = (fin.get("response_nrmse_baseline"), fin.get("response_nrmse_final"))
     if fnd:
-        names = ", ".join(f"**{f['physics']}**" for f in fnd)
-        L.append(f"**Verdict: the baseline misses {names}.** "
-                 f"Adding {'it' if len(fnd) == 1 else 'them'} lowers the held-out restoring-force "
-                 f"NRMSE from {100 * base['nrmse_heldout']:.2f} % to {100 * fin['nrmse_heldout']:.2f} %.")
+        names = " then ".join(f["physics"] for f in fnd)
+        L.append(f"**Verdict:** missing physics found: **{names}**. With {'it' if len(fnd) == 1 else 'them'} "
+                 f"added, the held-out {force} NRMSE goes from {_pct(base['nrmse_heldout'])} to "
+                 f"{_pct(fin['nrmse_heldout'])}"
+                 + (f"; the simulated response NRMSE from {_pct(resp[0])} to {_pct(resp[1])}."
+                    if None not in resp else "."))
+        L.append("")
         for f in fnd:
-            ps = "; ".join(_fmt_param(k, v, units) for k, v in f["parameters"].items()
-                           if k != "model")
-            L.append(f"- {f['physics']}: {ps}")
+            L.append(f"- **{f['physics']}**: {_params_text(f['parameters'], units)} "
+                     f"(held-out NRMSE {_pct(f['heldout_nrmse_before'])} → {_pct(f['heldout_nrmse_after'])})")
     else:
-        L.append(f"**Verdict: {NO_FINDING}**")
-        L.append(f"The baseline's held-out NRMSE is {100 * base['nrmse_heldout']:.2f} %.")
+        L.append(f"**Verdict:** {NO_FINDING}")
+        L.append("")
+        L.append(f"The baseline's held-out {force} NRMSE is {_pct(base['nrmse_heldout'])}.")
     L.append("")
     if fnd:
-        L += ["## Findings (in the order accepted)", "",
-              "| # | physics | parameters | held-out NRMSE before → after | held-out gain | t | where |",
+        L += ["## Findings, in the order accepted", "",
+              "| # | physics | parameters | held-out NRMSE before → after | mean gain per unit | "
+              "significance | where |",
               "|---|---|---|---|---|---|---|"]
         for i, f in enumerate(fnd, 1):
-            ps = "; ".join(_fmt_param(k, v, units) for k, v in f["parameters"].items() if k != "model")
             w = f["where"]
-            segs = w["segments"]
-            seg_txt = (", ".join(str(s) for s in segs[:8]) + (", ..." if len(segs) > 8 else "")) or "-"
-            fr = ", ".join(f"{x:g}" for x in w["frequency_hz"]) or "-"
-            where = (f"{w['state']}; segments {seg_txt}; t = {w['time_s'][0]:.1f}–{w['time_s'][1]:.1f} s; "
+            segs = w.get("segments", [])
+            seg_txt = (", ".join(str(x) for x in segs[:8]) + (", …" if len(segs) > 8 else "")) or "-"
+            fr = ", ".join(f"{x:g}" for x in w.get("frequency_hz", [])) or "-"
+            ts = w.get("time_s", [float("nan")] * 2)
+            where = (f"{w.get('state', '-')}; segments {seg_txt}; t = {ts[0]:.1f}–{ts[1]:.1f} s; "
                      f"f = {fr} Hz")
-            L.append(f"| {i} | {f['physics']} | {ps} | {100 * f['heldout_nrmse_before']:.2f} % → "
-                     f"{100 * f['heldout_nrmse_after']:.2f} % | {100 * f['heldout_gain']:.1f} % | "
-                     f"{f['t']:.1f} | {where} |")
+            L.append(f"| {i} | {f['physics']} | {_params_text(f['parameters'], units)} | "
+                     f"{_pct(f['heldout_nrmse_before'])} → {_pct(f['heldout_nrmse_after'])} | "
+                     f"{100 * f['heldout_gain']:.1f} % | {_significance(f)} | {where} |")
+        L.append("")
+        L.append("*Mean gain per unit*: mean relative reduction of the held-out mean-square error over the "
+                 "units (segments or blocks). *Where*: the state region, segments, times and frequencies "
+                 "that hold half of the improvement.")
         for f in fnd:
             if "model" in f["parameters"]:
-                L.append(f"\n{f['physics']} model: {f['parameters']['model']}.")
+                L.append(f"{f['physics']} model: {f['parameters']['model']}.")
         L.append("")
+    rule = d.get("rule", "")
+    L += ["## Decision rule", "", (rule[:1].upper() + rule[1:]).rstrip(".") + "."]
     rej = _best_rejected(result)
-    L += ["## Decision rule", "", f"A term is accepted when it {d['rule'].removeprefix('a term is accepted when it ')}."]
     if rej:
-        L.append("Best candidates that did not pass (last round): " + "; ".join(
-            f"{physics_name(t.term)} (gain {100 * t.gain:+.1f} %, t = {t.t:.1f})" for t in rej) + ".")
+        L.append("")
+        L.append("Best candidates that did not pass, last round: " + "; ".join(
+            f"{_term_label(t.term)} (gain {100 * t.gain:+.1f} %"
+            + (f", p = {t.p:.2g}" if getattr(t, "p", None) is not None else "") + ")" for t in rej) + ".")
     L.append("")
     L += ["## Baseline", ""]
     fixed = bool(result.baseline.fixed)
-    L.append(f"Terms: {' + '.join(base['terms'])}"
-             + (" (parameters used as given, not refitted)." if fixed else " (fitted to this recording)."))
-    L.append("Parameters: " + "; ".join(_fmt_param(k, v, units) for k, v in base["parameters"].items()) + ".")
-    if "freeplay" in result.baseline.nl:
-        s1, s2 = result.baseline.nl["freeplay"]
-        L.append(f"Free-play gap: s1 = {s1:.4g} {units['s1']}, s2 = {s2:.4g} {units['s2']}.")
-    L.append(f"NRMSE {100 * base['nrmse']:.2f} % in sample, {100 * base['nrmse_heldout']:.2f} % held out.")
+    L.append(f"{' + '.join(base['terms'])}"
+             + (", parameters used as given (not refitted)." if fixed else ", fitted to this recording."))
+    L.append("")
+    L.append("Parameters: " + "; ".join(_fmt_param(k, v, units) for k, v in base["parameters"].items())
+             + (f"; free-play gap s1 = {result.baseline.nl['freeplay'][0]:.4g} {units['s1']}, "
+                f"s2 = {result.baseline.nl['freeplay'][1]:.4g} {units['s2']}"
+                if "freeplay" in result.baseline.nl else "") + ".")
+    L.append("")
+    L.append(f"{force[0].upper() + force[1:]} NRMSE {_pct(base['nrmse'])} in sample, "
+             f"{_pct(base['nrmse_heldout'])} held out.")
     L.append("")
     L += ["## Final model", ""]
-    L.append(f"Terms: {' + '.join(fin['terms'])}. NRMSE {100 * fin['nrmse']:.2f} % in sample, "
-             f"{100 * fin['nrmse_heldout']:.2f} % held out.")
-    if fin.get("response_nrmse_baseline") is not None and fin.get("response_nrmse_final") is not None:
-        L.append(f"Simulated against recorded response: NRMSE {100 * fin['response_nrmse_baseline']:.2f} % "
-                 f"(baseline) → {100 * fin['response_nrmse_final']:.2f} % (final).")
-    elif "response_nrmse_final" in fin:
-        L.append("Simulated response: not available for this model or recording.")
+    L.append(f"{' + '.join(fin['terms'])}: {force} NRMSE {_pct(fin['nrmse'])} in sample, "
+             f"{_pct(fin['nrmse_heldout'])} held out.")
+    if "response_nrmse_final" in fin or "response_nrmse_baseline" in fin:
+        L.append("")
+        if None not in resp:
+            L.append(f"Recorded moment simulated through the model against the recorded response: NRMSE "
+                     f"{_pct(resp[0])} (baseline) → {_pct(resp[1])} (final).")
+        else:
+            L.append(f"Simulated response NRMSE: baseline {_pct(resp[0])}, final {_pct(resp[1])} "
+                     "(n/a: the model cannot be simulated or the recording lacks the channels).")
     L.append("")
     captions = {
-        "residual_map.png": "Residual restoring moment over (rotation, rate), baseline left, final right, "
-                            "one colour scale; below, its binned mean against rotation and against rate.",
-        "residual_time.png": "Held-out RMS residual per segment in recording order (drift) and against "
-                             "excitation frequency (frequency dependence).",
-        "residual_spectrum.png": "Harmonics of the residual over the averaged cycle (PSD for raw "
-                                 "stretches): which harmonics the finding removes.",
-        "response.png": "Recorded moment simulated through baseline and final model against the "
-                        "recorded response, for representative segments.",
+        "residual_map.png": f"Residual {force} over (position, rate): baseline, final, and their difference "
+                            "(the misfit the finding explains), on one colour scale; below, its mean "
+                            "against position and against rate.",
+        "residual_time.png": "Held-out RMS residual per segment in recording order (drift shows as a "
+                             "trend) and against excitation frequency (frequency dependence).",
+        "residual_spectrum.png": "Harmonic amplitudes of the residual over the averaged cycle (Welch PSD "
+                                 "for raw stretches): which harmonics and frequencies the finding removes.",
+        "response.png": "Recorded moment of representative segments simulated through baseline and final "
+                        "model, against the recorded response; right, the error averaged over cycles.",
     }
     L += ["## Figures", ""]
     for name in figures:
-        L.append(f"![{name[:-4].replace('_', ' ')}]({name})  ")
+        L.append(f"![{name[:-4].replace('_', ' ')}]({name})")
+        L.append("")
         L.append(f"*{captions.get(name, '')}*")
         L.append("")
     return "\n".join(L).rstrip() + "\n"

@@ -9,6 +9,7 @@ import numpy as np
 from .conditioning import _hinge_channels
 from .hinge import HingeParams
 from .simulate import ExtraTerms, simulate_hinge
+from .spectral import advance as _advance
 
 
 def to_simulation(model, q_range):
@@ -91,8 +92,3 @@ def response_nrmse(rec, model, *, oversample=2):
     return float(np.sqrt(np.mean(d ** 2)) / max(np.std(ref[sel]), 1e-300))
 
 
-def _advance(x, n_samples):
-    n = len(x)
-    X = np.fft.rfft(np.concatenate([x, x[::-1]]))
-    f = np.fft.rfftfreq(2 * n, 1.0)
-    return np.fft.irfft(X * np.exp(2j * np.pi * f * n_samples), 2 * n)[:n]

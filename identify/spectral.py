@@ -73,6 +73,15 @@ def apply(x, fs, *, lowpass_hz=None, highpass_hz=None, derivative=0):
     return _back(X * H, n_ext, n)
 
 
+def advance(x, n_samples: float):
+    """x moved earlier by ``n_samples`` (fractional allowed), band-limited,
+    on the mirror extension: undoes a lag of that many samples."""
+    n = len(x)
+    X, n_ext = _spectrum(x)
+    f = np.fft.rfftfreq(n_ext, 1.0)
+    return _back(X * np.exp(2j * np.pi * f * n_samples), n_ext, n)
+
+
 def fuse_rate(x, a, fs, *, crossover_hz, lowpass_hz=None):
     """Velocity from a position ``x`` and an acceleration ``a`` on one time base.
 
