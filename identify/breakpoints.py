@@ -201,7 +201,8 @@ class BreakpointProblem:
         theta, cost = self._solve(A, b)
         return Solution(float(s1), float(s2), theta[0], float(cost[0]))
 
-    def search(self, *, n_grid=120, refine=4, window=None, lo_q=0.002, hi_q=0.998) -> Solution:
+    def search(self, *, n_grid=120, refine=4, window=None, lo_q=0.002, hi_q=0.998,
+               polish=True) -> Solution:
         """Global grid over s1 < s2, then successive local refinements.
 
         ``window = (s1, s2, half_width)`` restricts the search to a square
@@ -233,4 +234,22 @@ class BreakpointProblem:
             k = int(np.argmin(cost))
             b1, b2 = s1c[k], s2c[k]
             step = g[1] - g[0]
+        if polish:
+            b1, b2 = self._polish(b1, b2, step)
         return self.solve(b1, b2)
+
+    def _polish(self, b1, b2, step):
+        """Down to the exact optimum from the last grid cell: the profiled
+        cost is smooth between samples, so a simplex closes the gap a grid
+        leaves (about 3e-5 of the cost at the default grid)."""
+        from scipy import optimize
+
+        c0 = float(self.costs(b1, b2)[0])
+        res = optimize.minimize(lambda z: float(self.costs(z[0], z[1])[0]), [b1, b2],
+                                method="Nelder-Mead",
+                                options=dict(xatol=1e-4 * step, fatol=1e-13 * max(c0, 1e-300),
+                                             maxiter=200, initial_simplex=[[b1, b2], [b1 + step, b2],
+                                                                           [b1, b2 + step]]))
+        if np.isfinite(res.fun) and res.fun <= c0:
+            return float(res.x[0]), float(res.x[1])
+        return b1, b2
