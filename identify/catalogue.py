@@ -131,10 +131,11 @@ def _raw_columns(term, ctx, k, p: Piece, nl):
     if term == "quadratic_damping":
         return {"c2": qd * np.abs(qd)}
     if term == "parameter_drift":
-        # The current elastic law scaled by time: the coefficient is the
-        # relative stiffness change from the start to the end.
+        # The elastic law the drift was found against (frozen in ``nl`` so
+        # the column stays what it was fitted with), scaled by time: the
+        # coefficient is the relative stiffness change from start to end.
         t = p.time_s / ctx.duration_s - 0.5
-        return {"stiffness_change": ctx.elastic[k] * t}
+        return {"stiffness_change": elastic_law(nl, q) * t}
     if term == "hysteresis":
         return {"Fh": dahl(q, qd, nl, periodic=p.periodic)}
     if term == "unmodelled_mode":
@@ -142,6 +143,17 @@ def _raw_columns(term, ctx, k, p: Piece, nl):
     if term.startswith("sensor_delay:"):
         return {"delay_s": delay_column(ctx, k, p, term.split(":", 1)[1])}
     raise KeyError(term)
+
+
+def elastic_law(law, q):
+    """Elastic moment (no preload) of a frozen law {"K1".., "breaks"} or {"K"..}."""
+    if law.get("breaks") is not None:
+        s1, s2 = law["breaks"]
+        a, b, c = stiffness_basis(q, s1, s2)
+        e = law["K1"] * a + law["K2"] * b + law["K3"] * c
+    else:
+        e = law.get("K", 0.0) * q
+    return e + law.get("k3", 0.0) * q ** 3
 
 
 def dahl(q, qd, rate, *, periodic=False):

@@ -66,9 +66,24 @@ def cmd_fit(args) -> int:
     return 0
 
 
+def _require_one_cycle(rec):
+    """A force that never crosses its mean both ways holds no full cycle."""
+    import numpy as np
+    from .conditioning import _hinge_channels
+    ch, _ = _hinge_channels(rec)
+    x = ch["moment"] - np.mean(ch["moment"])
+    up = np.count_nonzero((x[:-1] < 0) & (x[1:] >= 0))
+    down = np.count_nonzero((x[:-1] >= 0) & (x[1:] < 0))
+    if min(up, down) < 1:
+        raise RecordingError(rec.source, f"record too short to hold one cycle of its excitation "
+                                         f"({rec.n_samples} samples, {rec.duration_s:.3g} s)")
+
+
 def cmd_map(args) -> int:
     from .forcestate import write_map
     rec = _load(args)
+    if "moment" in rec.channels or "force" in rec.channels:
+        _require_one_cycle(rec)
     for p in write_map(rec, Path(args.out)):
         print(f"wrote {p}")
     return 0

@@ -93,7 +93,10 @@ def model_from_file(path, *, fixed=False) -> Model:
             terms.append(t)
         nl = {}
         for k, v in d.get("nonlinear_parameters", {}).items():
-            nl[k] = tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else float(v)
+            if isinstance(v, dict):
+                nl[k] = v
+            else:
+                nl[k] = tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else float(v)
         coef = {k: float(v) for k, v in p.items()}
     m = Model(terms=terms, nl=nl, coef=coef)
     if fixed:
@@ -315,6 +318,8 @@ def _update_context(pr, m):
 def heldout_residuals(pr: Prepared, model: Model):
     """Residual of every kept sample predicted by the model fitted without
     its fold (nonlinear parameters as fitted on all data)."""
+    if model.coef:
+        _update_context(pr, model)
     X, names = design(pr, model)
     free = [i for i, n in enumerate(names) if n not in model.fixed]
     y = pr.y - sum((X[:, i] * model.fixed[n] for i, n in enumerate(names) if n in model.fixed),
@@ -341,6 +346,7 @@ def unit_mse(pr, r):
 
 
 def residual(pr, model):
+    _update_context(pr, model)
     X, names = design(pr, model)
     return pr.y - X @ np.array([model.coef[n] for n in names])
 
@@ -364,7 +370,7 @@ class Trial:
     gain: float
     t: float
     p: float = 1.0
-    at_edge: bool = False   # nonlinear parameter on the edge of its grid
+    at_edge: bool = False   # nonlinear parameter on the edge of its grid, or unphysical sign
 
     @property
     def accepted(self):
@@ -447,6 +453,10 @@ def try_term(pr, model, term, grid, base_unit):
         m.terms = [t for t in m.terms if t != "linear_stiffness"] + ["freeplay"]
     else:
         m.terms.append(term)
+    if term == "parameter_drift":
+        c = model.coef
+        m.nl[term] = {"breaks": model.nl.get("freeplay") if "freeplay" in model.terms else None,
+                      **{k: float(c[k]) for k in ("K1", "K2", "K3", "K", "k3") if k in c}}
     at_edge = False
     if grid is not None:
         m.nl[term] = _search_nl(pr, m, term, grid)
@@ -456,8 +466,20 @@ def try_term(pr, model, term, grid, base_unit):
     m = fit(pr, m)
     um = unit_mse(pr, heldout_residuals(pr, m))
     tr = _trial(term, m, um, base_unit)
-    tr.at_edge = at_edge
+    tr.at_edge = at_edge or not _physical(term, m.coef)
     return tr
+
+
+#: Terms whose coefficient must be positive to be the physics they name: a
+#: saturating friction element, a mass and a quadratic damper all dissipate
+#: or carry energy one way.
+_POSITIVE = {"hysteresis": "Fh", "unmodelled_mode": "mode_inertia", "quadratic_damping": "c2",
+             "coulomb_friction": "Fc"}
+
+
+def _physical(term, coef):
+    key = _POSITIVE.get(term)
+    return key is None or coef.get(key, 0.0) > 0
 
 
 def _trial(term, m, um, base_unit):
@@ -521,7 +543,9 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
             break
         best = max(ok, key=lambda t: t.gain)
         refit = fit(pr, best.model, refine_breaks=True)
-        best = _trial(best.term, refit, unit_mse(pr, heldout_residuals(pr, refit)), cur_unit)
+        again = _trial(best.term, refit, unit_mse(pr, heldout_residuals(pr, refit)), cur_unit)
+        if again.accepted and _physical(best.term, refit.coef):
+            best = again
         steps.append((best, model, cur_unit))
         model, cur_unit = best.model, best.unit_mse
     # A linear baseline's offset is only a constant; once free play is

@@ -156,7 +156,8 @@ def build(result: ex.Result, *, response=None) -> dict:
     fr = ex.heldout_residuals(pr, final)
     out["final"] = {"terms": [physics_name(t) for t in final.terms],
                     "parameters": {k: float(v) for k, v in final.coef.items()},
-                    "nonlinear_parameters": {k: (list(v) if isinstance(v, tuple) else float(v))
+                    "nonlinear_parameters": {k: (list(v) if isinstance(v, tuple) else
+                                                 (v if isinstance(v, dict) else float(v)))
                                              for k, v in final.nl.items()},
                     "nrmse": ex.nrmse(pr, final), "nrmse_heldout": ex.nrmse(pr, final, fr)}
     if response is not None:

@@ -2,21 +2,30 @@
 Markdown summary that carry the argument "the baseline misfits here, this
 named physics removes it, and it does so on held-out data".
 
-* ``residual_map.png``: the residual restoring moment (load minus the model's
-  prediction, at the kept samples the search compared) over the state plane
-  (rotation, rate), baseline beside final model, on one colour scale, with
-  its binned mean against rotation and against rate below.
+* ``residual_map.png``: the in-sample residual restoring moment (load minus
+  the model's prediction, at the samples the search compares) binned over
+  the state plane (position, rate): baseline, final model and their
+  difference (what the finding explains) on one symmetric colour scale; below,
+  its mean against position and against rate, before and after.
 * ``residual_time.png``: the held-out RMS residual of every statistical unit
-  (sine segment, or block of a raw record) before and after, in recording
-  time order with each segment's excitation frequency, and against frequency.
-* ``residual_spectrum.png``: harmonic amplitudes of the residual over the
-  whole averaged cycle of every sine segment (also at the samples set aside
-  near reversals), against harmonic number and against frequency; a Welch
-  PSD for raw stretches.
-* ``response.png``: the recorded moment of a few representative segments
-  simulated through the baseline and through the final model, against the
-  recorded rotation (or acceleration when there is no position channel).
-* ``summary.md``: verdict, findings table, where, rule, baseline, figures.
+  (sine segment, or block of a raw stretch) before and after, in recording
+  time order labelled with segment index, frequency and time (drift), and
+  against excitation frequency (frequency dependence).
+* ``residual_spectrum.png``: harmonic amplitudes of the residual over each
+  whole averaged cycle (the model evaluated on every sample of the piece,
+  the samples the search sets aside then zeroed: they hold the stick phase,
+  which dominates otherwise), against harmonic number and against
+  frequency k*f0; a Welch PSD of the same for raw stretches.
+* ``response.png``: the recorded moment of two or three representative
+  segments simulated through the baseline and through the final model,
+  against the recorded rotation (or acceleration when there is no position
+  channel), with the error averaged over the steady cycles.
+* ``summary.md``: verdict, findings table, decision rule, baseline, final
+  model, the figures by relative link.
+
+With no finding the figures show the baseline alone (before = after); a
+model without inertia, or a recording without the channels, gets a response
+figure that says why it cannot be simulated.
 
 Every file is written under a temporary name and renamed.
 """
@@ -44,8 +53,6 @@ RESPONSE_CYCLES = 3
 RAW_WINDOW_S = 0.3
 #: Longest stretch simulated for the response figure [s] (its end is kept).
 MAX_SIM_S = 20.0
-#: Points drawn per panel of the residual map.
-MAX_POINTS = 25_000
 
 C_BEFORE = "tab:orange"
 C_AFTER = "tab:blue"
@@ -155,7 +162,6 @@ class _Models:
         and excitation amplitude."""
         pr = self.pr
         rows = []
-        off = 0
         tk = []
         pk = []
         for k, p in enumerate(pr.ctx.pieces):
@@ -166,7 +172,6 @@ class _Models:
                 start_s = p.time_s - len(p.q) / (2 * p.rate_hz)
                 tk.append(start_s + idx / p.rate_hz)
             pk.append(np.full(len(idx), k))
-            off += len(idx)
         tk = np.concatenate(tk)
         pk = np.concatenate(pk)
         for u in range(pr.n_units):
@@ -432,8 +437,10 @@ def plot_residual_time(M: _Models, path: Path) -> Path:
     fig.suptitle(f"Residual {lab['f_name']} per segment, held out (each unit predicted by the "
                  "model fitted without its fold)", fontsize=12.5)
     H = fig.get_figheight()
-    fig.subplots_adjust(left=0.07, right=0.98, top=1 - 0.75 / H, bottom=(1.3 if len(rows) > 16 else 0.9) / H,
-                        hspace=0.55)
+    rotated = len(rows) > 16
+    fig.subplots_adjust(left=0.07, right=0.98, top=1 - 0.75 / H,
+                        bottom=(0.75 if by_freq else (1.3 if rotated else 0.9)) / H,
+                        hspace=0.62 if rotated else 0.45)
     return _save_fig(fig, path)
 
 
@@ -758,8 +765,8 @@ def plot_response(M: _Models, rec, path: Path, d: dict | None = None) -> Path:
             if periodic:
                 # The error averaged over the steady cycles: sensor noise averages out.
                 ph = ((np.arange(len(e)) / fs) * c["f0"]) % 1.0
-                nb = 60
-                k = np.minimum((ph * nb).astype(int), nb - 1)
+                nb = int(min(60, max(8, round(fs / c["f0"]))))
+                k = np.floor(ph * nb + 1e-6).astype(int) % nb
                 em = np.bincount(k, e, minlength=nb) / np.maximum(np.bincount(k, minlength=nb), 1)
                 x = (np.arange(nb) + 0.5) / nb / c["f0"] * 1e3
                 ax_e.plot(x, scale * em, ls, color=colour, lw=1.5, label=lbl)
@@ -865,6 +872,24 @@ def _best_rejected(result, k=3):
     return sorted(rej, key=lambda t: -t.gain)[:k]
 
 
+def _p_text(p) -> str:
+    return "p < 0.0001" if p < 1e-4 else f"p = {p:.2g}"
+
+
+def _rejected_text(t) -> str:
+    """A rejected candidate, its evidence and why it failed."""
+    p = getattr(t, "p", None)
+    why = []
+    if t.gain < ex.MIN_GAIN:
+        why.append(f"gain below {100 * ex.MIN_GAIN:g} %")
+    if p is not None and hasattr(ex, "MAX_P") and p > ex.MAX_P:
+        why.append("not significant")
+    if getattr(t, "at_edge", False):
+        why.append("its nonlinear parameter at the edge of the searched grid")
+    ev = f"gain {100 * t.gain:+.1f} %" + (f", {_p_text(p)}" if p is not None else f", t = {t.t:.1f}")
+    return f"{_term_label(t.term)} ({ev}{': ' + ', '.join(why) if why else ''})"
+
+
 def _pct(x):
     return "n/a" if x is None else f"{100 * x:.2f} %"
 
@@ -872,8 +897,7 @@ def _pct(x):
 def _significance(f) -> str:
     parts = []
     if f.get("p_value") is not None:
-        p = f["p_value"]
-        parts.append("p < 0.0001" if p < 1e-4 else f"p = {p:.2g}")
+        parts.append(_p_text(f["p_value"]))
     if f.get("t") is not None:
         parts.append(f"t = {f['t']:.1f}")
     return ", ".join(parts) or "-"
@@ -929,14 +953,20 @@ def summary_markdown(rec, result, d: dict, figures: list[str]) -> str:
             if "model" in f["parameters"]:
                 L.append(f"{f['physics']} model: {f['parameters']['model']}.")
         L.append("")
+    trends = [tr for tr in d.get("trends", []) or [] if tr.get("indicates") or "exponent" in tr]
+    if trends:
+        L += ["## Trends over excitation frequency", ""]
+        for tr in trends:
+            L.append(f"- {tr.get('evidence', '')}"
+                     + (f" → indicates **{tr['indicates']}**" if tr.get("indicates") else ""))
+        L.append("")
     rule = d.get("rule", "")
     L += ["## Decision rule", "", (rule[:1].upper() + rule[1:]).rstrip(".") + "."]
     rej = _best_rejected(result)
     if rej:
         L.append("")
-        L.append("Best candidates that did not pass, last round: " + "; ".join(
-            f"{_term_label(t.term)} (gain {100 * t.gain:+.1f} %"
-            + (f", p = {t.p:.2g}" if getattr(t, "p", None) is not None else "") + ")" for t in rej) + ".")
+        L.append("Best candidates that did not pass, last round: "
+                 + "; ".join(_rejected_text(t) for t in rej) + ".")
     L.append("")
     L += ["## Baseline", ""]
     fixed = bool(result.baseline.fixed)

@@ -63,12 +63,14 @@ def response_nrmse(rec, model, *, oversample=2):
     hp, ex, delay = sim
     fs = rec.sample_rate_hz
     ex.drift_duration_s = rec.duration_s if ex.stiffness_change else 0.0
+    # The fit's drift is centred on the middle of the record.
+    t0 = -0.5 * rec.duration_s if ex.stiffness_change else 0.0
     moment = ch["moment"]
     if delay and delay[0] in ("force", "moment"):
         moment = _advance(moment, delay[1] * fs)
     try:
         with np.errstate(all="ignore"):
-            r = simulate_hinge(moment, fs, hp, oversample=oversample, extra=ex,
+            r = simulate_hinge(moment, fs, hp, oversample=oversample, extra=ex, t0_s=t0,
                                theta0=float(ref[0]) if ref_name == "angle" else 0.0)
     except (ValueError, OverflowError, FloatingPointError):
         return None

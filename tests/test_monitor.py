@@ -79,10 +79,12 @@ def test_monitor_once_renders_a_run_being_written_by_another_process(tmp_path, c
         view = RunView(p, max_points=500, map_points=3000)
         try:
             view.poll()
-            n1, m1 = view.n, view.map.idx.size
+            n1, last1 = view.n, view.map.idx[-1]
             time.sleep(1.0)
             view.poll()
-            assert view.n > n1 and view.map.idx.size >= m1
+            # More samples, and the map reaches further into them (its stride
+            # may have doubled meanwhile, so the point count can drop).
+            assert view.n > n1 and view.map.idx[-1] > last1
             assert view.map.idx.size <= 3000
             tr = view.traces()
             assert [x[0] for x in tr] == ["acceleration", "displacement", "force"]
