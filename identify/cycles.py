@@ -87,24 +87,3 @@ def _settled_from(chans, tol, min_cycles):
         if len(bad):
             first = max(first, int(bad[-1]) + 1)
     return min(first, n - min_cycles)
-
-
-def periodic(x, rate_hz: float, *, derivative: int = 0, edge_hz: float | None = None):
-    """Derivative (or integral, negative order) of one period, with the
-    Gaussian band filter; integration leaves the mean at zero (unknown)."""
-    from .spectral import band_gain
-
-    n = len(x)
-    X = np.fft.rfft(x)
-    f = np.fft.rfftfreq(n, 1.0 / rate_hz)
-    H = band_gain(f, edge_hz)
-    w = 2j * np.pi * f
-    if derivative > 0:
-        H = H * w ** derivative
-    elif derivative < 0:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            H = H / w ** (-derivative)
-        H[0] = 0.0
-    if n % 2 == 0 and derivative % 2:
-        H[-1] = 0.0  # the Nyquist bin has no defined odd derivative
-    return np.fft.irfft(X * H, n)

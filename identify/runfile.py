@@ -80,8 +80,8 @@ def create_run_group(h5file, name, channel_specs, *, sample_rate_hz, start_time=
     compressed with lzf+shuffle; the tables start empty.  Returns the group.
     """
     root = h5file
-    if "format" in root.attrs and _attr_str(root.attrs["format"]) != FORMAT:
-        raise ValueError(f"{h5file.filename} is a {_attr_str(root.attrs['format'])!r} file, not {FORMAT}")
+    if "format" in root.attrs and attr_text(root.attrs["format"]) != FORMAT:
+        raise ValueError(f"{h5file.filename} is a {attr_text(root.attrs['format'])!r} file, not {FORMAT}")
     root.attrs["format"] = FORMAT
     root.attrs["format_version"] = np.int64(FORMAT_VERSION)
     runs = root.require_group("runs")
@@ -229,7 +229,8 @@ def write_run(path, rec: Recording, run_name="run001", *, plan=None, instruments
 
 # ---------------------------------------------------------------- reading
 
-def _attr_str(value):
+def attr_text(value):
+    """An HDF5 attribute as text, whatever byte form h5py returns it in."""
     if isinstance(value, bytes):
         return value.decode("utf-8", errors="replace")
     if isinstance(value, np.ndarray) and value.dtype.kind == "S":
@@ -266,8 +267,8 @@ def _runs_group(f, path):
     if fmt is None:
         raise RecordingError(path, f"missing root attribute 'format' (expected {FORMAT!r}): "
                                    f"not a finrig run file")
-    if _attr_str(fmt) != FORMAT:
-        raise RecordingError(path, f"root attribute 'format' is {_attr_str(fmt)!r}, expected {FORMAT!r}")
+    if attr_text(fmt) != FORMAT:
+        raise RecordingError(path, f"root attribute 'format' is {attr_text(fmt)!r}, expected {FORMAT!r}")
     version = f.attrs.get("format_version")
     if version is None:
         raise RecordingError(path, "missing root attribute 'format_version'")
@@ -287,7 +288,7 @@ def list_runs(path) -> list[str]:
 def _json_attr(attrs, key):
     if key not in attrs:
         return None
-    text = _attr_str(attrs[key])
+    text = attr_text(attrs[key])
     try:
         return json.loads(text)
     except ValueError:
@@ -328,12 +329,12 @@ def read_run(path, run=None) -> Recording:
             for key in ("quantity", "units"):
                 if key not in d.attrs:
                     raise RecordingError(path, f"channel '{where}/channels/{dname}' lacks attribute {key!r}")
-            quantity = _attr_str(d.attrs["quantity"]).strip().lower()
+            quantity = attr_text(d.attrs["quantity"]).strip().lower()
             if quantity not in COLUMN_NAMES or quantity == "time":
                 ignored.append(dname)  # drive, monitor, voltage ...: not analysed
                 continue
             try:
-                conv = conversion(quantity, _attr_str(d.attrs["units"]), path)
+                conv = conversion(quantity, attr_text(d.attrs["units"]), path)
             except RecordingError as exc:
                 raise RecordingError(path, f"channel '{where}/channels/{dname}': {exc.problem}") from None
             candidates.setdefault(conv.quantity, []).append((dname, d, conv))
@@ -398,19 +399,19 @@ def read_run(path, run=None) -> Recording:
                                                    f"ends at sample {last}, past the last ({n - 1})")
                     last = n - 1  # open when the run stopped
                 segments.append(Segment(
-                    index=int(row["index"]), kind=_attr_str(row["kind"]), first=first, last=last,
+                    index=int(row["index"]), kind=attr_text(row["kind"]), first=first, last=last,
                     frequency_hz=float(row["frequency_hz"]), target_level=float(row["target_level"]),
                     achieved_level=float(row["achieved_level"]),
-                    level_units=_attr_str(row["level_units"])))
+                    level_units=attr_text(row["level_units"])))
         events = []
         if "events" in g:
             for row in g["events"][()]:
                 events.append({"time_s": float(row["time_s"]), "sample": int(row["sample"]),
-                               "kind": _attr_str(row["kind"]), "message": _attr_str(row["message"])})
+                               "kind": attr_text(row["kind"]), "message": attr_text(row["message"])})
 
         for key in ("start_time", "software_version", "operator", "host"):
             if key in g.attrs:
-                metadata[key] = _attr_str(g.attrs[key])
+                metadata[key] = attr_text(g.attrs[key])
         for key in ("plan", "instruments", "sensors"):
             value = _json_attr(g.attrs, key)
             if value is not None:

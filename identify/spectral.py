@@ -82,6 +82,22 @@ def advance(x, n_samples: float):
     return _back(X * np.exp(2j * np.pi * f * n_samples), n_ext, n)
 
 
+def _fuse(x, a, fs, crossover_hz, lowpass_hz, order):
+    """G*D^order(x) + (1 - G)*I^(2-order)(a): position (order 0) or rate
+    (order 1) from a position and an acceleration, with complementary
+    crossover gains G, 1 - G that add to one."""
+    n = len(x)
+    X, n_ext = _spectrum(x)
+    A, _ = _spectrum(a)
+    f = frequencies(n_ext, fs)
+    w = 2j * np.pi * f
+    G = lowpass_gain(f, crossover_hz, order=2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Ai = A / w ** (2 - order)
+    Ai[0] = 0.0
+    return _back((G * w ** order * X + (1.0 - G) * Ai) * band_gain(f, lowpass_hz), n_ext, n)
+
+
 def fuse_rate(x, a, fs, *, crossover_hz, lowpass_hz=None):
     """Velocity from a position ``x`` and an acceleration ``a`` on one time base.
 
@@ -89,33 +105,13 @@ def fuse_rate(x, a, fs, *, crossover_hz, lowpass_hz=None):
     complementary gains that add to one so nothing is lost at the crossover.
     The acceleration integral's drift is suppressed by the position branch.
     """
-    n = len(x)
-    X, n_ext = _spectrum(x)
-    A, _ = _spectrum(a)
-    f = frequencies(n_ext, fs)
-    w = 2j * np.pi * f
-    G = lowpass_gain(f, crossover_hz, order=2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        Ai = A / w
-    Ai[0] = 0.0
-    V = (G * w * X + (1.0 - G) * Ai) * band_gain(f, lowpass_hz)
-    return _back(V, n_ext, n)
+    return _fuse(x, a, fs, crossover_hz, lowpass_hz, 1)
 
 
 def fuse_position(x, a, fs, *, crossover_hz, lowpass_hz=None):
     """Position with the laser's high-frequency noise replaced by the doubly
     integrated acceleration above the crossover."""
-    n = len(x)
-    X, n_ext = _spectrum(x)
-    A, _ = _spectrum(a)
-    f = frequencies(n_ext, fs)
-    w = 2j * np.pi * f
-    G = lowpass_gain(f, crossover_hz, order=2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        Aii = A / w ** 2
-    Aii[0] = 0.0
-    Xf = (G * X + (1.0 - G) * Aii) * band_gain(f, lowpass_hz)
-    return _back(Xf, n_ext, n)
+    return _fuse(x, a, fs, crossover_hz, lowpass_hz, 0)
 
 
 def noise_floor(x) -> float:

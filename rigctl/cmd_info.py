@@ -62,12 +62,7 @@ def _usage(msg):
     return UsageError(msg)
 
 
-def _s(v):
-    if isinstance(v, bytes):
-        return v.decode("utf-8", errors="replace")
-    if isinstance(v, np.ndarray) and v.dtype.kind == "S":
-        return v.tobytes().decode("utf-8", errors="replace")
-    return str(v)
+from identify.runfile import attr_text as _s
 
 
 def _num(v):
