@@ -1,0 +1,300 @@
+"""Speed and reliability of the Eq. 3 fit against the paper's approach.
+
+The paper fitted all nine parameters (J, P, C1, Fc, K1, K2, K3, s1, s2) of
+M = J*qdd + f(q, qd) with MATLAB's lsqnonlin from a starting guess. The
+baseline here is its SciPy counterpart, ``scipy.optimize.least_squares``
+(trust-region reflective, 2-point finite-difference Jacobian, no scaling:
+lsqnonlin's defaults), on the residual
+
+    r = load - J*qdd - (P + C1*qd + Fc*sign(qd) + K1*a + K2*b + K3*c),
+
+(a, b, c from :func:`identify.hinge.stiffness_basis`), started from a generic
+guess: a linear fit load ~ J*qdd + c0 + C1*qd + Fc*sign(qd) + K*q gives J,
+C1, Fc and K1 = K2 = K3 = K; s1, s2 sit at -/+25 % of the position range
+around its mean, and P = c0 + K*s1 so that the start reproduces the linear
+fit exactly.
+
+Everything is measured in one run on one simulated stepped-sine recording of
+about 10^6 samples (the paper's 4 frequencies x 8 levels, 1 % sensor noise),
+and every figure is printed as a ratio against the baseline of that run.
+Times are minima over interleaved rounds (``--repeat``), with single-threaded
+BLAS: other jobs share the machine, and interleaving lets a burst of load hit
+every contender alike.
+
+Three comparisons, from like-for-like to end-to-end:
+
+A. Same conditioned samples: the product's all-sine pooled set
+   (``prepare`` + ``GroupData.arrays()``: cycle-averaged states, velocity
+   reversals set aside). The product's solver there is the profiled
+   break-point search (stage 1, :class:`BreakpointProblem`), which minimises
+   the very same residual; its full group fit adds bias compensation and the
+   in-band second stage, which deliberately minimise something else.
+B. Same raw samples: the conditioned raw record from
+   ``identify.conditioning.hinge_data`` over every sample of every sine
+   segment (no cycle averaging, reversals kept), ~9e5 samples; product =
+   profiled search on those samples.
+C. End to end from the recording: ``fit_recording(rec, n_boot=0)`` (the whole
+   Table 1: a row per frequency plus the all-sine row) against
+   ``hinge_data`` + ``least_squares`` on B's samples (one all-sine row).
+
+Then ``--starts`` random starts of least_squares on A's samples: break points
+uniform in the position range (s1 < s2), the other parameters randomised
+around the generic guess (factor exp(U(-ln 2, ln 2)) on J, C1, Fc, K1..K3;
+P from the start's K1 and s1 plus N(0, 0.1*std(load))). A start reaches the
+global optimum when its cost is within 1e-6 relative of (or below) the
+product's profiled cost, or all nine parameters are within 1 % of the
+product's. The product's search has no start: it grids the whole (s1, s2)
+plane, so its result does not depend on one.
+
+Run:  /work/venv/bin/python benchmarks/fit_speed.py   (about 2-3 min)
+"""
+
+from __future__ import annotations
+
+import os
+
+# Single-threaded BLAS for both contenders: on a shared two-core machine
+# threaded BLAS spins against other jobs and makes timings erratic.
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+from scipy.optimize import least_squares  # noqa: E402
+
+from identify.breakpoints import BreakpointProblem  # noqa: E402
+from identify.conditioning import classify_segments, hinge_data  # noqa: E402
+from identify.fit import fit_group, fit_recording, group_by_frequency, prepare  # noqa: E402
+from identify.hinge import PAPER_INERTIA, paper_hinge, stiffness_basis  # noqa: E402
+from identify.synthetic import PAPER_FREQUENCIES_HZ, SensorChain, make_stepped_sine  # noqa: E402
+
+#: Parameter order of the nine-parameter residual.
+NAMES = ("J", "P", "C1", "Fc", "K1", "K2", "K3", "s1", "s2")
+
+
+def residual(p, q, qd, qdd, load):
+    J, P, C1, Fc, K1, K2, K3, s1, s2 = p
+    a, b, c = stiffness_basis(q, s1, s2)
+    return load - J * qdd - (P + C1 * qd + Fc * np.sign(qd) + K1 * a + K2 * b + K3 * c)
+
+
+def rss(p, data) -> float:
+    r = residual(p, *data)
+    return float(r @ r)
+
+
+def vec(d: dict) -> np.ndarray:
+    return np.array([d[k] for k in NAMES], float)
+
+
+def linear_fit(data):
+    q, qd, qdd, load = data
+    X = np.column_stack([qdd, np.ones_like(q), qd, np.sign(qd), q])
+    return np.linalg.lstsq(X, load, rcond=None)[0]
+
+
+def generic_guess(data) -> np.ndarray:
+    q = data[0]
+    J, c0, C1, Fc, K = linear_fit(data)
+    m, span = float(np.mean(q)), float(np.ptp(q))
+    s1, s2 = m - 0.25 * span, m + 0.25 * span
+    return np.array([J, c0 + K * s1, C1, Fc, K, K, K, s1, s2])
+
+
+def random_start(data, rng) -> np.ndarray:
+    q, load = data[0], data[3]
+    J, c0, C1, Fc, K = linear_fit(data)
+    f = lambda: float(np.exp(rng.uniform(-np.log(2.0), np.log(2.0))))
+    s1, s2 = np.sort(rng.uniform(q.min(), q.max(), 2))
+    K1, K2, K3 = K * f(), K * f(), K * f()
+    P = c0 + K1 * s1 + rng.normal(0.0, 0.1 * np.std(load))
+    return np.array([J * f(), P, C1 * f(), Fc * f(), K1, K2, K3, s1, s2])
+
+
+def interleaved(fns: dict, rounds: int):
+    """Minimum wall time of each callable over ``rounds`` rounds that run them
+    all in turn, so that a burst of load from other jobs hits every contender
+    alike; returns ({name: seconds}, {name: last result})."""
+    best = {k: np.inf for k in fns}
+    out = {}
+    for _ in range(rounds):
+        for k, fn in fns.items():
+            t = time.perf_counter()
+            out[k] = fn()
+            best[k] = min(best[k], time.perf_counter() - t)
+    return best, out
+
+
+def lsq(data, x0):
+    return least_squares(residual, x0, args=tuple(data))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sample-rate", type=float, default=5000.0, help="Hz (default 5000)")
+    ap.add_argument("--duration", type=float, default=5.5,
+                    help="recorded seconds per (frequency, level) dwell; 5.5 s gives ~1e6 samples")
+    ap.add_argument("--noise", type=float, default=0.01, help="sensor noise, fraction of channel RMS")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--starts", type=int, default=20)
+    ap.add_argument("--repeat", type=int, default=3, help="timing repeats (minimum is kept)")
+    ap.add_argument("--per-frequency-hinge", action="store_true",
+                    help="simulate Table 1's row per frequency instead of one hinge (average row)")
+    args = ap.parse_args(argv)
+    R = max(1, args.repeat)
+
+    truth = paper_hinge(J=PAPER_INERTIA)
+    params = paper_hinge if args.per_frequency_hinge else truth
+    t0 = time.perf_counter()
+    rec = make_stepped_sine(params=params, frequencies_hz=PAPER_FREQUENCIES_HZ,
+                            sample_rate_hz=args.sample_rate, min_duration_s=args.duration,
+                            chain=SensorChain(noise_frac=args.noise), seed=args.seed)
+    t_sim = time.perf_counter() - t0
+    print(f"recording: {rec.n_samples} samples at {args.sample_rate:g} Hz, "
+          f"{len(PAPER_FREQUENCIES_HZ)} frequencies x 8 levels, {args.duration:g} s per dwell, "
+          f"noise {100 * args.noise:g} % of RMS, hinge = "
+          f"{'Table 1 row per frequency' if args.per_frequency_hinge else 'Table 1 average row'}, "
+          f"J = {PAPER_INERTIA:.4g} (simulated in {t_sim:.1f} s)")
+    print(f"timings: minimum over interleaved rounds ({5 * R} for A, {R} for B and C); "
+          "least_squares = TRF, 2-point Jacobian, x_scale=1, default tolerances "
+          "(lsqnonlin defaults); "
+          f"BLAS threads {os.environ['OPENBLAS_NUM_THREADS']}")
+
+    segs = classify_segments(rec)
+    sines = [s for g in group_by_frequency(segs) for s in g]
+    gd = prepare(rec, sines)
+    q, qd, qdd, load, _ = gd.arrays()
+    A = (q, qd, qdd, load)
+    x0A = generic_guess(A)
+
+    # --- A: same conditioned samples (cheap: many interleaved rounds) ---
+    tA, oA = interleaved({
+        "lsq": lambda: lsq(A, x0A),
+        "search": lambda: BreakpointProblem(*A).search(),
+        "group": lambda: fit_group(gd, rec.source, label="all sine", n_boot=0),
+    }, 5 * R)
+    t_lsA, t_searchA, t_group = tA["lsq"], tA["search"], tA["group"]
+    lsA, solA, row = oA["lsq"], oA["search"], oA["group"]
+    pA_prod, pA_full, pA_ls = vec(solA.as_dict()), vec(row.params), lsA.x
+    cA_prod, cA_full, cA_ls, cA_0 = rss(pA_prod, A), rss(pA_full, A), rss(pA_ls, A), rss(x0A, A)
+
+    # --- B and C: the raw record and the whole recording ---
+    hd = hinge_data(rec)
+    sel = np.zeros(hd.n, bool)
+    for s in sines:
+        sel[s.slice()] = True
+    B = (hd.q[sel], hd.qd[sel], hd.qdd[sel], hd.load[sel])
+    x0B = generic_guess(B)
+    tB, oB = interleaved({
+        "hinge_data": lambda: hinge_data(rec),
+        "lsq": lambda: lsq(B, x0B),
+        "search": lambda: BreakpointProblem(*B).search(),
+        "fit_recording": lambda: fit_recording(rec, n_boot=0),
+        "all_sine": lambda: fit_group(prepare(rec, sines), rec.source, label="all sine", n_boot=0),
+    }, R)
+    t_hd, t_lsB, t_searchB, t_rec, t_allrow = (tB[k] for k in ("hinge_data", "lsq", "search",
+                                                                "fit_recording", "all_sine"))
+    lsB, solB = oB["lsq"], oB["search"]
+    pB_prod, pB_ls = vec(solB.as_dict()), lsB.x
+    cB_prod, cB_ls, cB_full = rss(pB_prod, B), rss(pB_ls, B), rss(pA_full, B)
+
+    print()
+    print("A. same conditioned samples: all-sine pooled set (cycle-averaged, reversals set aside), "
+          f"n = {len(q)}")
+    print(f"   least_squares from generic guess  {t_lsA:8.3f} s  nfev {lsA.nfev:4d}  RSS {cA_ls:.6g}"
+          f"   (RSS at the start {cA_0:.4g})   = baseline")
+    print(f"   product profiled search (stage 1) {t_searchA:8.3f} s  speed x{t_lsA / t_searchA:6.2f}"
+          f"  RSS {cA_prod:.6g}  RSS ratio {cA_prod / cA_ls:.7f}")
+    print(f"   product full group fit, n_boot=0  {t_group:8.3f} s  speed x{t_lsA / t_group:6.2f}"
+          f"  RSS {cA_full:.6g}  RSS ratio {cA_full / cA_ls:.7f}"
+          "  (bias-compensated, in-band stage 2: not the plain-RSS minimiser)")
+    print()
+    print(f"B. same raw samples: hinge_data over every sine-segment sample, n = {len(B[0])}")
+    print(f"   least_squares from generic guess  {t_lsB:8.3f} s  nfev {lsB.nfev:4d}  RSS {cB_ls:.6g}"
+          "   = baseline")
+    print(f"   product profiled search (stage 1) {t_searchB:8.3f} s  speed x{t_lsB / t_searchB:6.2f}"
+          f"  RSS {cB_prod:.6g}  RSS ratio {cB_prod / cB_ls:.7f}")
+    print(f"   product all-sine row (fit on A) evaluated on B:            "
+          f"  RSS {cB_full:.6g}  RSS ratio {cB_full / cB_ls:.7f}")
+    print()
+    print(f"C. end to end from the {rec.n_samples}-sample recording")
+    base_C = t_hd + t_lsB
+    print(f"   hinge_data + least_squares (1 row) {base_C:7.3f} s  "
+          f"(conditioning {t_hd:.3f} s + fit {t_lsB:.3f} s)   = baseline")
+    print(f"   fit_recording, n_boot=0 (5 rows)  {t_rec:8.3f} s  speed x{base_C / t_rec:6.2f}"
+          f"   vs least_squares alone x{t_lsB / t_rec:6.2f}")
+    print(f"   prepare + all-sine fit_group      {t_allrow:8.3f} s  speed x{base_C / t_allrow:6.2f}"
+          f"   vs least_squares alone x{t_lsB / t_allrow:6.2f}")
+
+    print()
+    print("parameters (relative error against the simulated hinge"
+          + (", which differs per frequency: all-sine rows have no single truth)"
+             if args.per_frequency_hinge else ")"))
+    cols = [("product all-sine", pA_full), ("A profiled", pA_prod), ("A lsq", pA_ls),
+            ("B profiled", pB_prod), ("B lsq", pB_ls)]
+    print("   " + f"{'':4s}{'truth':>11s}" + "".join(f"{c:>18s}" for c, _ in cols))
+    tv = vec(truth.as_dict())
+    for j, k in enumerate(NAMES):
+        print("   " + f"{k:4s}{tv[j]:11.5g}" + "".join(f"{p[j] / tv[j] - 1:+18.2e}" for _, p in cols))
+
+    # --- random starts on A ---
+    n = args.starts
+    if n > 0:
+        print()
+        print(f"{n} random starts of least_squares on A's samples (n = {len(q)}); "
+              "global optimum = product's profiled cost")
+        rng = np.random.default_rng(args.seed)
+        ok, t_all, best = 0, 0.0, cA_ls
+        for i in range(n):
+            x0 = random_start(A, rng)
+            t = time.perf_counter()
+            r = lsq(A, x0)
+            dt = time.perf_counter() - t
+            t_all += dt
+            c = rss(r.x, A)
+            best = min(best, c)
+            close = np.all(np.abs(r.x / pA_prod - 1.0) <= 0.01)
+            hit = bool(c <= cA_prod * (1 + 1e-6) or close)
+            ok += hit
+            print(f"   start {i:2d}: s1 {x0[7]:+.5f} s2 {x0[8]:+.5f} -> s1 {r.x[7]:+.5f} s2 {r.x[8]:+.5f}"
+                  f"  RSS/global {c / cA_prod:12.6g}  nfev {r.nfev:4d}  {dt:6.2f} s  "
+                  f"{'global' if hit else 'LOCAL'}")
+        print(f"   least_squares reached the global optimum from {ok}/{n} starts "
+              f"({100 * ok / n:.0f} %); {n - ok} ended in a local optimum")
+        print(f"   least_squares time over all starts {t_all:.3f} s"
+              + (f", per start that reached the global optimum {t_all / ok:.3f} s"
+                 f" (x{t_all / ok / t_searchA:.1f} the profiled search)" if ok else ""))
+        print(f"   lowest RSS least_squares found (generic guess included) / product's profiled RSS"
+              f" = {best / cA_prod:.7f}"
+              + ("  (below 1: the search's grid refinement stops that far short of the exact"
+                 " optimum)" if best < cA_prod else ""))
+    grid = []
+    for ng in (60, 120, 240):
+        grid.append(BreakpointProblem(*A).search(n_grid=ng).cost)
+    print(f"   product profiled search: no start (grids the whole s1 < s2 plane); its cost with "
+          f"n_grid 60/120/240 relative to 120: "
+          + " / ".join(f"{c / grid[1]:.7f}" for c in grid))
+
+    print()
+    print("targets: >= 20x faster at equal or lower RSS (ratio <= 1 + 1e-6); never a local optimum")
+
+    def verdict(speed, ratio):
+        return "met" if speed >= 20 and ratio <= 1 + 1e-6 else "NOT met"
+
+    print(f"   A: profiled search x{t_lsA / t_searchA:.1f} at RSS ratio {cA_prod / cA_ls:.7f}: "
+          f"{verdict(t_lsA / t_searchA, cA_prod / cA_ls)};"
+          f" full group fit x{t_lsA / t_group:.2f} at {cA_full / cA_ls:.4f}: "
+          f"{verdict(t_lsA / t_group, cA_full / cA_ls)}")
+    print(f"   B: profiled search x{t_lsB / t_searchB:.1f} at RSS ratio {cB_prod / cB_ls:.7f}: "
+          f"{verdict(t_lsB / t_searchB, cB_prod / cB_ls)}")
+    print(f"   C: fit_recording x{base_C / t_rec:.1f} (x{t_lsB / t_rec:.1f} against the least_squares "
+          f"call alone); its all-sine row on B's samples at RSS ratio {cB_full / cB_ls:.4f}: "
+          f"{verdict(base_C / t_rec, cB_full / cB_ls)}")
+    if n > 0:
+        print(f"   local optima: least_squares {n - ok}/{n} random starts; product: none possible "
+              "(no start, global grid)")
+
+if __name__ == "__main__":
+    main()
