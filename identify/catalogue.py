@@ -225,7 +225,9 @@ LEFT_OUT = (
     Term("quadratic_damping"),
     Term("hysteresis", grid=tuple(np.geomspace(20.0, 5000.0, 14)), nl_name="rate_per_rad"),
     Term("parameter_drift"),
-    Term("unmodelled_mode", grid=tuple(np.geomspace(20.0, 2000.0, 30)), nl_name="frequency_hz"),
+    # Spaced by about twice the assumed damping ratio (4 %): a resonance is
+    # a dip that narrow in the cost, and a coarser grid steps over it.
+    Term("unmodelled_mode", grid=tuple(np.geomspace(20.0, 2000.0, 120)), nl_name="frequency_hz"),
 )
 #: Baseline physics, candidates when a weaker baseline lacks them.
 BASELINE_TERMS = (Term("preload"), Term("viscous_damping"), Term("coulomb_friction"), Term("freeplay"))

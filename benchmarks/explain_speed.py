@@ -1,0 +1,89 @@
+"""Wall time of ``identify explain`` on a ~2*10^5-sample recording.
+
+Issue target: <= 10 s on this machine. The figure is printed in absolute
+seconds and as a ratio to a plain hinge fit, ``identify.fit.fit_recording(rec,
+n_boot=0)`` (the whole Table 1: a row per frequency plus the all-sine row), on
+the same recording in the same run, so that a loaded machine moves both alike.
+
+Recordings: the paper's 4 frequencies x 6 levels (0.8..6 N*m, geometric) at
+5 kHz, 1 % sensor noise, Table 1's average hinge, segments in random order:
+207 000 samples. Two of them: a null one (no extra physics: explain tries
+every candidate once and stops) and one with a concealed cubic stiffness
+(k3 = 3000 N*m/rad^3, ~1 % of the restoring moment: one accepted term, a
+break-point refinement and a second round of candidates), the usual worst
+case of a real search.
+
+Times are minima over ``--repeat`` interleaved rounds (explain, fit, explain,
+fit, ...), single-threaded BLAS.
+
+Run:  /work/venv/bin/python benchmarks/explain_speed.py      (~1-2 min)
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from identify.explain import explain  # noqa: E402
+from identify.explain_output import build  # noqa: E402
+from identify.fit import fit_recording  # noqa: E402
+from identify.hinge import paper_hinge  # noqa: E402
+from identify.simulate import ExtraTerms  # noqa: E402
+from identify.synthetic import SensorChain, make_stepped_sine  # noqa: E402
+
+TARGET_S = 10.0
+
+
+def recording(extra, *, levels, fs, seed):
+    n_seg = 4 * len(levels)
+    return make_stepped_sine(params=paper_hinge(), levels=levels, sample_rate_hz=fs,
+                             chain=SensorChain(noise_frac=0.01), extra=extra, seed=seed,
+                             order=np.random.default_rng(seed).permutation(n_seg))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--levels", type=int, default=6, help="levels per frequency (default 6)")
+    ap.add_argument("--sample-rate", type=float, default=5000.0)
+    ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds (default 3)")
+    ap.add_argument("--seed", type=int, default=7)
+    args = ap.parse_args(argv)
+    sys.stdout.reconfigure(line_buffering=True)
+    levels = tuple(float(v) for v in np.round(np.geomspace(0.8, 6.0, args.levels), 3))
+    cases = {"null": None, "cubic k3=3000": ExtraTerms(k3=3000.0)}
+    print(f"explain speed: 4 frequencies x {args.levels} levels {levels} N*m at "
+          f"{args.sample_rate:g} Hz, 1 % noise; minima over {args.repeat} interleaved rounds; "
+          f"target <= {TARGET_S:g} s")
+    worst = 0.0
+    for name, extra in cases.items():
+        rec = recording(extra, levels=levels, fs=args.sample_rate, seed=args.seed)
+        n = len(next(iter(rec.channels.values())))
+        best = {"explain": np.inf, "fit": np.inf}
+        found = None
+        for _ in range(args.repeat):
+            t = time.perf_counter()
+            res = explain(rec)
+            best["explain"] = min(best["explain"], time.perf_counter() - t)
+            found = [f["physics"] for f in build(res)["findings"]]
+            t = time.perf_counter()
+            fit_recording(rec, n_boot=0)
+            best["fit"] = min(best["fit"], time.perf_counter() - t)
+        worst = max(worst, best["explain"])
+        print(f"  {name:14s} {n} samples: explain {best['explain']:.2f} s, "
+              f"fit_recording(n_boot=0) {best['fit']:.2f} s, ratio explain/fit "
+              f"{best['explain'] / best['fit']:.2f}; findings {found or 'none'}")
+    print(f"slowest explain {worst:.2f} s: target <= {TARGET_S:g} s "
+          f"{'met' if worst <= TARGET_S else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
