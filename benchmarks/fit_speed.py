@@ -273,8 +273,8 @@ def main(argv=None):
     grid = []
     for ng in (60, 120, 240):
         grid.append(BreakpointProblem(*A).search(n_grid=ng).cost)
-    print(f"   product profiled search: no start (grids the whole s1 < s2 plane); its cost with "
-          f"n_grid 60/120/240 relative to 120: "
+    print("   product profiled search: no start (grids the whole s1 < s2 plane); its cost with "
+          "n_grid 60/120/240 relative to 120: "
           + " / ".join(f"{c / grid[1]:.7f}" for c in grid))
 
     print()

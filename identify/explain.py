@@ -84,7 +84,6 @@ def model_from_file(path, *, fixed=False) -> Model:
         nl = {"freeplay": (float(p["s1"]), float(p["s2"]))}
         coef = {k: float(p[k]) for k in ("J", "P", "C1", "Fc", "K1", "K2", "K3")}
     else:
-        names = {"preload": "preload", "sensor_delay": None}
         terms = []
         for t in d["terms"]:
             if t not in cat.BASELINES["hinge"] + cat.BASELINES["linear"] and t not in {

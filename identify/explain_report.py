@@ -363,7 +363,6 @@ def plot_residual_time(M: _Models, path: Path) -> Path:
     lab = axis_labels(pr.ctx.rotational)
     rows = [(u, row) for u, row in enumerate(M.units) if row is not None]
     rows.sort(key=lambda x: x[1]["t"])
-    t = np.array([row["t"] for _, row in rows])
     b = np.sqrt(np.array([M.um["before"][u] for u, _ in rows]))
     a = np.sqrt(np.array([M.um["after"][u] for u, _ in rows]))
     freqs = _group_frequencies(np.array([row["f"] for _, row in rows]))

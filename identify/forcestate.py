@@ -838,8 +838,8 @@ def plot_map(s: ForceStateSamples, grid: ForceStateMap, path: Path) -> Path:
     vmin, vmax = ((np.nanmin(grid.f_filled), np.nanmax(grid.f_filled)) if finite.any()
                   else (-1.0, 1.0))
     Z = np.ma.masked_invalid(grid.f_filled)
-    surf = ax.plot_surface(T, V, Z, cmap=cm.viridis, vmin=vmin, vmax=vmax, rstride=1, cstride=1,
-                           linewidth=0.1, edgecolor=(0, 0, 0, 0.2), antialiased=True, alpha=0.9)
+    ax.plot_surface(T, V, Z, cmap=cm.viridis, vmin=vmin, vmax=vmax, rstride=1, cstride=1,
+                    linewidth=0.1, edgecolor=(0, 0, 0, 0.2), antialiased=True, alpha=0.9)
     idx = _thin(len(s.q), 2500, seed=1)
     ax.scatter(s.q[idx], s.qd[idx], s.f[idx], s=1.2, c="k", alpha=0.5, depthshade=False,
                label="measured samples (thinned)")

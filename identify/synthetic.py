@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import signal
 
-from .hinge import HingeParams, paper_hinge
+from .hinge import paper_hinge
 from .recording import Recording, Segment
 from .simulate import ExtraTerms, simulate_hinge
 

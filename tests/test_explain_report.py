@@ -107,7 +107,7 @@ def test_model_without_inertia_is_reported_not_simulated(tmp_path):
     res = explain(rec, baseline=Model(["preload", "viscous_damping", "coulomb_friction", "freeplay"]))
     d = build(res, response={"response_nrmse_baseline": response_nrmse(rec, res.baseline),
                              "response_nrmse_final": response_nrmse(rec, res.final)})
-    paths = rp.write_report(rec, res, d, tmp_path)
+    rp.write_report(rec, res, d, tmp_path)
     assert (tmp_path / "response.png").exists()
     png_size(tmp_path / "response.png")
     out, why = rp._simulate(rec, res.baseline, rec.channels["force"], rec.channels["displacement"],
