@@ -147,10 +147,10 @@ def hinge_data(rec: Recording, *, band_hz: float | None = None, highpass_hz: flo
         wc = np.sqrt(max(sig["angular_acceleration"], 1e-300) / max(sig["angle"], 1e-300))
         fc = float(np.clip(wc / (2 * np.pi), 0.5 * f_lo, 0.25 * fs))
         q = spectral.fuse_position(x, a, fs, crossover_hz=fc, lowpass_hz=band)
-        qd = v if v is not None else spectral.fuse_rate(x, a, fs, crossover_hz=fc, lowpass_hz=band)
         if v is not None:
             qd = spectral.apply(v, fs, lowpass_hz=band)
         else:
+            qd = spectral.fuse_rate(x, a, fs, crossover_hz=fc, lowpass_hz=band)
             derived.append(names["angular_velocity"])
         qdd = spectral.apply(a, fs, lowpass_hz=band)
         noise_fn = lambda nx, na: (spectral.fuse_position(nx, na, fs, crossover_hz=fc, lowpass_hz=band),

@@ -25,7 +25,8 @@ from .conditioning import _hinge_channels, classify_segments
 from .cycles import stack_cycles
 from .cyclestates import Deriver, reversal_mask
 from .errors import RecordingError
-from .hinge import PARAMETER_NAMES, ROTATIONAL_UNITS, TRANSLATIONAL_UNITS, HingeParams
+from .hinge import (PARAMETER_NAMES, ROTATIONAL_UNITS, TRANSLATIONAL_UNITS, HingeParams,
+                    restoring_force)
 from .spectral import noise_floor
 
 
@@ -119,7 +120,6 @@ def _nrmse(sol: Solution, q, qd, qdd, load) -> float:
     """RMS of the restoring-moment residual over the std of the measured
     restoring moment, on the averaged samples used in the fit."""
     p = HingeParams.from_dict(sol.as_dict())
-    from .hinge import restoring_force
     f_meas = load - p.J * qdd
     r = f_meas - restoring_force(p, q, qd)
     return float(np.sqrt(np.mean(r ** 2)) / max(np.std(f_meas), 1e-300))
@@ -195,7 +195,6 @@ def _align_offsets(q, qd, qdd, load, seg, n_seg, fixed_J):
     acceleration. All segments share one moment-position law, so each is
     slid until it lies on the law the others define; a common shift stays
     unknown and is fixed by giving the offsets a zero mean."""
-    from .hinge import restoring_force
     off = np.zeros(n_seg)
     span = float(np.ptp(q))
     for it in range(8):
