@@ -137,3 +137,18 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
+
+
+# ---------------------------------------------------------------------------
+# rigctl run | check (each in its own module)
+# ---------------------------------------------------------------------------
+
+def _register_run_commands():
+    from . import cmd_check, cmd_run
+    COMMANDS["run"] = ("run a test plan on the rig (or --sim), streaming into a run file",
+                       cmd_run.add_arguments, cmd_run.run)
+    COMMANDS["check"] = ("pre-test check: identities, error queues, sensor bias and noise, loop check",
+                         cmd_check.add_arguments, cmd_check.run)
+
+
+_register_run_commands()

@@ -1,0 +1,745 @@
+"""The run engine: acquisition thread, watchdog on every block, plan execution.
+
+Threads
+-------
+* **acquisition** (:class:`Acquisition`): fetches digitizer blocks without
+  pause, converts them to SI and conditions them (:class:`Conditioner`),
+  checks EVERY block against the abort limits (:class:`~rigctl.safety.Watchdog`)
+  and trips the shutdown at once on a broken limit, then hands the block to
+  the run-file writer and to a ring buffer the controller reads.
+* **monitor**: polls the amplifier (latched fault) and the laser head
+  (out of range / alarm) every ``MONITOR_PERIOD_S``.
+* **plan** (:meth:`Engine.run_plan`, in a worker thread): sets the
+  generator, waits on the acquisition's sample counter (so ``--fast`` and
+  real time behave alike), runs level control, marks segments.
+* the main thread only waits, and handles Ctrl-C (once: ramp down and
+  finish; twice: output off at once).
+
+A driver exception in any thread trips the shutdown as an instrument
+fault.  Whatever happened, the file is closed (complete only after a clean
+end) and the engine returns an exit status of :data:`rigctl.safety.EXIT`.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from identify.runfile import ChannelSpec
+
+from .blocks import Block
+from .drivers import RigError
+from .level import (LevelNotReachable, SineLevelController, SweepTracker, db, rms, tone,
+                    whole_cycles)
+from .safety import (EXIT_FAULT, EXIT_INTERNAL, EXIT_INTERRUPT, EXIT_LEVEL, EXIT_LIMIT,
+                     EXIT_OK, EXIT_STREAM, INTERRUPT_RAMP_S, LIMIT_RAMP_S, Shutdown, Watchdog)
+from .stream import RunWriter, StreamError
+
+__all__ = ["Conditioner", "Acquisition", "Engine", "Aborted", "MONITOR_PERIOD_S"]
+
+MONITOR_PERIOD_S = 0.1
+#: Ring buffer of conditioned samples the controller reads [s].
+RING_S = 20.0
+#: Steps of an amplitude ramp (one per block): switching on, off and level steps.
+RAMP_STEPS = 10
+
+
+class Aborted(Exception):
+    """The plan stops because the shutdown tripped."""
+
+
+# --------------------------------------------------------------------- conditioning
+
+class Conditioner:
+    """Volts → SI, AC-coupling inverse, latency alignment (see rig_setup)."""
+
+    def __init__(self, labels, sensors, fs: float, ac_corner_hz: float):
+        self.labels = list(labels)
+        self.fs = float(fs)
+        self.sens = np.array([sensors[l].sensitivity for l in self.labels])
+        self.ac = [i for i, l in enumerate(self.labels) if sensors[l].coupling == "AC"]
+        self.a = 1.0 / (1.0 + 2.0 * math.pi * ac_corner_hz / self.fs)
+        self._x_prev = np.zeros(len(self.labels))
+        self._y_prev = np.zeros(len(self.labels))
+        self.delay = np.array([sensors[l].latency_s * self.fs for l in self.labels])
+        # look-ahead held back: the largest latency plus the interpolation stencil
+        self.hold = int(math.ceil(self.delay.max())) + 2 if self.delay.max() > 0 else 0
+        self._buf = None            # SI samples not yet emitted (+ 1 sample of history)
+        self._buf_first = None      # counter of _buf[0]
+        self._emitted = None        # counter of the next sample to emit
+
+    def to_si(self, volts: np.ndarray) -> np.ndarray:
+        x = np.asarray(volts, dtype=np.float64) / self.sens
+        if self.ac:
+            a = self.a
+            for j in self.ac:
+                y = x[:, j]
+                d = y / a
+                d[1:] -= y[:-1]
+                d[0] -= self._y_prev[j]
+                out = self._x_prev[j] + np.cumsum(d)
+                self._y_prev[j] = y[-1]
+                self._x_prev[j] = out[-1]
+                x[:, j] = out
+        return x
+
+    def push(self, first: int, volts: np.ndarray, final: bool = False):
+        """Feed one block; returns (first_counter, SI array) ready to record
+        (possibly empty), holding back the look-ahead the latency needs."""
+        x = self.to_si(volts) if len(volts) else np.zeros((0, len(self.labels)))
+        if self._buf is None:
+            self._buf, self._buf_first, self._emitted = x, int(first), int(first)
+        else:
+            self._buf = np.vstack([self._buf, x])
+        end = self._buf_first + len(self._buf)          # next counter to come
+        upto = end if final else end - self.hold
+        n = upto - self._emitted
+        if n <= 0:
+            return self._emitted, np.zeros((0, len(self.labels)))
+        i0 = self._emitted - self._buf_first
+        idx = np.arange(i0, i0 + n)
+        out = self._buf[i0:i0 + n].copy()
+        last = len(self._buf) - 1
+        for j, d in enumerate(self.delay):
+            if d <= 0:
+                continue
+            out[:, j] = _lagrange4(self._buf[:, j], idx + d, last)
+        first_out = self._emitted
+        self._emitted = upto
+        keep_from = max(0, (self._emitted - self._buf_first) - 2)
+        self._buf = self._buf[keep_from:]
+        self._buf_first += keep_from
+        return first_out, out
+
+
+def _lagrange4(y, t, last):
+    """y at fractional positions t (4-point Lagrange; clamped at the ends)."""
+    t = np.clip(t, 0, last)
+    i = np.clip(np.floor(t).astype(int), 1, max(1, last - 2))
+    u = t - i
+    ym1 = y[np.clip(i - 1, 0, last)]
+    y0 = y[np.clip(i, 0, last)]
+    y1 = y[np.clip(i + 1, 0, last)]
+    y2 = y[np.clip(i + 2, 0, last)]
+    return (-u * (u - 1) * (u - 2) / 6 * ym1 + (u + 1) * (u - 1) * (u - 2) / 2 * y0
+            - (u + 1) * u * (u - 2) / 2 * y1 + (u + 1) * u * (u - 1) / 6 * y2)
+
+
+class Ring:
+    """The last ``capacity`` conditioned samples of every channel."""
+
+    def __init__(self, labels, capacity: int):
+        self.labels = list(labels)
+        self.cap = int(capacity)
+        self.data = np.zeros((self.cap, len(self.labels)))
+        self.end = None              # counter after the newest sample
+        self.cond = threading.Condition()
+
+    def append(self, first: int, x: np.ndarray):
+        n = len(x)
+        if n == 0:
+            return
+        with self.cond:
+            if n >= self.cap:
+                x, first, n = x[-self.cap:], first + n - self.cap, self.cap
+            pos = first % self.cap
+            k = min(n, self.cap - pos)
+            self.data[pos:pos + k] = x[:k]
+            if k < n:
+                self.data[:n - k] = x[k:]
+            self.end = first + n
+            self.cond.notify_all()
+
+    def window(self, c0: int, c1: int, label: str) -> np.ndarray | None:
+        with self.cond:
+            if self.end is None or c1 > self.end or c0 < self.end - self.cap or c1 <= c0:
+                return None
+            j = self.labels.index(label)
+            idx = np.arange(c0, c1) % self.cap
+            return self.data[idx, j].copy()
+
+
+# --------------------------------------------------------------------- acquisition
+
+class Acquisition(threading.Thread):
+    def __init__(self, engine: "Engine"):
+        super().__init__(name="acquisition", daemon=True)
+        self.e = engine
+        self.stop_flag = threading.Event()
+        self.next_counter = 0        # acquisition counter after the last fetched block
+        self.started_evt = threading.Event()
+        self.error: BaseException | None = None
+        self.blocks = 0
+
+    def run(self):
+        e = self.e
+        dig = e.rig.digitizer
+        try:
+            while not self.stop_flag.is_set():
+                blk = dig.fetch()
+                self._handle(blk)
+                if blk.end:
+                    break
+        except RigError as exc:
+            if not self.stop_flag.is_set():
+                self.error = exc
+                e.fault(f"digitizer: {exc}")
+        except BaseException as exc:     # never die silently: the drive must stop
+            self.error = exc
+            e.trip("internal", f"acquisition failed: {type(exc).__name__}: {exc}", EXIT_INTERNAL,
+                   ramp_s=None)
+        finally:
+            self.started_evt.set()
+            try:
+                self._flush_tail()
+            except Exception:
+                pass
+
+    def _handle(self, blk):
+        e = self.e
+        labels = [blk.labels.get(ch, f"ch{ch}") for ch in blk.channels]
+        if labels != e.labels:
+            raise RuntimeError(f"digitizer channels changed: {labels} != {e.labels}")
+        self.blocks += 1
+        # Watchdog first, on the block as it arrived (SI, before alignment).
+        volts = np.asarray(blk.data, dtype=np.float64)
+        ovl = {e.labels[i]: bool(blk.overload[ch]) for i, ch in enumerate(blk.channels)}
+        quick = {l: volts[:, i] / e.sensors[l].sensitivity for i, l in enumerate(e.labels)
+                 if e.sensors[l].coupling == "DC"}
+        first = int(blk.first_sample)
+        si_first, si = e.conditioner.push(first, volts)
+        for i, l in enumerate(e.labels):
+            if e.sensors[l].coupling == "AC" and len(si):
+                quick[l] = si[:, i]
+        broken = e.watchdog.check_block(quick, ovl)
+        self.next_counter = blk.next_sample
+        if broken and not e.shutdown.tripped:
+            e.trip("limit", broken, EXIT_LIMIT, ramp_s=LIMIT_RAMP_S)
+        if blk.gap:
+            e.event("gap", f"digitizer samples missing before {first}: {blk.gap}")
+        if blk.overrun:
+            e.event("overrun", f"digitizer buffer overrun before sample {first}")
+        self._emit(si_first, si, ovl, blk)
+        self.started_evt.set()
+
+    def _emit(self, first, si, ovl, blk=None):
+        e = self.e
+        if len(si) == 0:
+            return
+        e.ring.append(first, si)
+        block = Block(first, {l: si[:, i].astype(np.float32) for i, l in enumerate(e.labels)},
+                      dict(ovl))
+        try:
+            e.writer.put(block)
+        except StreamError as exc:
+            e.trip("stream", str(exc), EXIT_STREAM, ramp_s=LIMIT_RAMP_S)
+
+    def _flush_tail(self):
+        e = self.e
+        if e.conditioner._buf is None:
+            return
+        first, si = e.conditioner.push(self.next_counter, np.zeros((0, len(e.labels))),
+                                       final=True)
+        self._emit(first, si, {})
+
+
+# --------------------------------------------------------------------- engine
+
+@dataclass
+class SegmentResult:
+    index: int
+    kind: str
+    frequency_hz: float
+    target: float
+    achieved: float
+    drive_vpp: float
+    first: int
+    last: int
+
+
+class Engine:
+    """One run of one plan on a connected, configured :class:`~rigctl.rig_setup.Rig`."""
+
+    def __init__(self, rig, plan, out_path, *, fs: float, block: int, ac_corner_hz: float,
+                 printer=None, mode="w-", rest_reference: bool = True):
+        self.rig = rig
+        self.plan = plan
+        self.fs = float(fs)
+        self.block = int(block)
+        self.out_path = out_path
+        self.print = printer or (lambda s: print(s, flush=True))
+        self.labels = [l for l, _ in sorted(rig.channel_map.items(), key=lambda kv: kv[1])]
+        self.sensors = rig.sensors
+        self.conditioner = Conditioner(self.labels, self.sensors, self.fs, ac_corner_hz)
+        self.ring = Ring(self.labels, int(RING_S * self.fs))
+        self.watchdog = Watchdog(plan.limits)
+        self.drive_vpp = 0.0
+        self.shutdown = Shutdown(rig, log=lambda m: self.print(f"# {m}"),
+                                 drive_vpp=lambda: self.drive_vpp)
+        self.results: list[SegmentResult] = []
+        self.interrupts = 0
+        self._mode = mode
+        self.writer = None
+        self.acq = None
+        self.t_detect = None
+        self.status = None
+        # the controller stays 5 % inside the drive-voltage abort limit
+        self.max_drive_vpp = min(10.0, 0.95 * 2.0 * float(plan.limits.drive_voltage_v))
+        self._gen_lock = threading.Lock()
+        self.monitor_stop = threading.Event()
+
+    # ------------------------------------------------------------ helpers
+
+    def channel_specs(self):
+        specs = []
+        for l in self.labels:
+            c = self.sensors[l]
+            attrs = {"input": int(self.rig.channel_map[l]), "coupling": c.coupling,
+                     "iepe": bool(c.iepe), "latency_corrected_s": float(c.latency_s)}
+            if c.coupling == "AC":
+                attrs["ac_corrected_hz"] = float(self.conditioner_corner)
+            specs.append(ChannelSpec(name=l, quantity=c.quantity, units=c.units, dtype="f4",
+                                     sensitivity=c.sensitivity, sensitivity_units=c.sensitivity_units,
+                                     range=c.range_v / c.sensitivity, attrs=attrs))
+        return specs
+
+    @property
+    def conditioner_corner(self):
+        a = self.conditioner.a
+        return (1.0 / a - 1.0) * self.fs / (2 * math.pi)
+
+    def now_s(self) -> float:
+        return (self.acq.next_counter if self.acq else 0) / self.fs
+
+    def event(self, kind, message, sample=None):
+        try:
+            if self.writer is not None:
+                self.writer.event(kind, message, sample=sample)
+        except Exception:
+            pass
+
+    def trip(self, kind, message, status, *, ramp_s):
+        if self.t_detect is None:
+            self.t_detect = time.monotonic()
+        first = not self.shutdown.tripped
+        t = self.shutdown.request(kind, message, status, ramp_s=ramp_s)
+        if first:
+            self.drive_vpp = 0.0
+            self.event(kind if kind != "internal" else "error", message)
+            self.event("output_off", "; ".join(self.shutdown.actions)[:250])
+        return t
+
+    def _stream_error(self, message):
+        # called in the writer thread: trip from another thread (the trip
+        # writes events through the writer's queue)
+        threading.Thread(target=self.trip, args=("stream", message, EXIT_STREAM),
+                         kwargs={"ramp_s": LIMIT_RAMP_S}, daemon=True).start()
+
+    def fault(self, message):
+        return self.trip("fault", message, EXIT_FAULT, ramp_s=None)
+
+    def check(self):
+        if self.shutdown.tripped:
+            raise Aborted(self.shutdown.trip.message)
+
+    def wait_counter(self, counter: int):
+        """Block until the acquisition has passed ``counter`` (or a trip)."""
+        while True:
+            self.check()
+            if self.ring.end is not None and self.ring.end >= counter:
+                return
+            if not self.acq.is_alive():
+                self.check()
+                raise Aborted("acquisition stopped")
+            with self.ring.cond:
+                self.ring.cond.wait(0.05)
+
+    def effective_counter(self) -> int:
+        """A counter from which a generator change just made is surely in effect."""
+        return int(self.acq.next_counter + 2 * self.block + self.conditioner.hold)
+
+    def gen(self, fn, *args):
+        """Run a generator command from the plan thread (a fault trips)."""
+        self.check()
+        try:
+            with self._gen_lock:
+                return fn(*args)
+        except RigError as exc:
+            self.fault(f"generator: {exc}")
+            raise Aborted(str(exc)) from None
+
+    def set_amplitude(self, vpp):
+        vpp = float(min(max(vpp, 1e-3), self.max_drive_vpp))
+        g = self.rig.generator
+
+        def _set():
+            g.amplitude = vpp
+        self.gen(_set)
+        self.drive_vpp = vpp
+        return vpp
+
+    def wait_blocks(self, n: int = 1):
+        """Let ``n`` more blocks be acquired (paces ramps in real time and --fast alike)."""
+        target = self.acq.next_counter + n * self.block
+        while self.acq.next_counter < target:
+            self.check()
+            if not self.acq.is_alive():
+                raise Aborted("acquisition stopped")
+            with self.ring.cond:
+                self.ring.cond.wait(0.05)
+
+    def ramp_to(self, vpp, steps: int = RAMP_STEPS):
+        """Change the amplitude in ``steps`` steps, one per block (no shock)."""
+        a0 = self.drive_vpp
+        vpp = float(min(max(vpp, 1e-3), self.max_drive_vpp))
+        if a0 > 0 and abs(vpp - a0) <= 0.1 * max(a0, vpp):
+            steps = 1
+        for k in range(1, steps + 1):
+            self.set_amplitude(a0 + (vpp - a0) * k / steps)
+            if k < steps:
+                self.wait_blocks(1)
+        return self.drive_vpp
+
+    def drive_on(self, configure, vpp):
+        """Configure the waveform at the smallest amplitude, output on, ramp up."""
+        g = self.rig.generator
+        self.gen(lambda: configure(1e-3))
+        self.drive_vpp = 1e-3
+        self.gen(g.output_on)
+        return self.ramp_to(vpp)
+
+    def drive_off(self):
+        g = self.rig.generator
+        if self.drive_vpp > 1e-3:
+            self.ramp_to(1e-3)
+        self.gen(g.output_off)
+        self.drive_vpp = 0.0
+
+    def status_line(self, seg_no, n_segs, text):
+        self.print(f"[{self.now_s():8.2f} s] seg {seg_no + 1}/{n_segs} {text}")
+
+    # ------------------------------------------------------------ monitor thread
+
+    def _monitor(self):
+        amp, laser = self.rig.amplifier, self.rig.laser
+        while not self.monitor_stop.wait(MONITOR_PERIOD_S):
+            if self.shutdown.tripped:
+                return
+            try:
+                if amp is not None:
+                    st = amp.status()
+                    if st.fault:
+                        self.fault(f"amplifier tripped: {st.fault}")
+                        return
+                if laser is not None:
+                    s = laser.status()
+                    if s != "OK":
+                        self.fault(f"laser head status {s}")
+                        return
+            except RigError as exc:
+                if not self.shutdown.tripped:
+                    self.fault(f"{'amplifier' if amp is not None else 'laser'}: {exc}")
+                return
+
+    # ------------------------------------------------------------ the run
+
+    def run(self, metadata: dict | None = None) -> int:
+        """Execute the plan; returns the exit status.  Never leaves the drive on."""
+        import signal
+
+        rig, plan = self.rig, self.plan
+        meta = metadata or {}
+        self.writer = RunWriter(self.out_path, self.channel_specs(), sample_rate_hz=self.fs,
+                                plan=plan.to_dict(), instruments=meta.get("instruments"),
+                                sensors=meta.get("sensors"), arm_length_m=plan.arm_length_m,
+                                mode=self._mode, first_sample=None,
+                                on_error=self._stream_error)
+        self.writer.start()
+        self.acq = Acquisition(self)
+        try:
+            rig.digitizer.start()
+        except RigError as exc:
+            self.fault(f"digitizer: cannot start the acquisition: {exc}")
+            self.summary = self.writer.close(complete=False, raise_on_error=False)
+            self.status = EXIT_FAULT
+            return EXIT_FAULT
+        self.acq.start()
+        self.acq.started_evt.wait(10)
+        mon = threading.Thread(target=self._monitor, name="monitor", daemon=True)
+        mon.start()
+
+        done = threading.Event()
+        outcome = {}
+
+        def worker():
+            try:
+                self.run_plan()
+                outcome["status"] = EXIT_OK
+            except Aborted:
+                pass
+            except LevelNotReachable as exc:
+                self.trip("level", str(exc), EXIT_LEVEL, ramp_s=LIMIT_RAMP_S)
+            except BaseException as exc:
+                self.trip("internal", f"{type(exc).__name__}: {exc}", EXIT_INTERNAL,
+                          ramp_s=LIMIT_RAMP_S)
+            finally:
+                done.set()
+
+        def on_sigint(signum, frame):
+            self.interrupts += 1
+            if self.interrupts == 1:
+                self.print("# Ctrl-C: ramping down and finishing the file (Ctrl-C again: output off now)")
+                threading.Thread(target=self.trip, args=("interrupt", "interrupted by the operator",
+                                                         EXIT_INTERRUPT),
+                                 kwargs={"ramp_s": INTERRUPT_RAMP_S}, daemon=True).start()
+            else:
+                self.print("# second Ctrl-C: output off now")
+                self.shutdown.make_safe(ramp_s=None)
+                self.event("interrupt", "second Ctrl-C: output off at once")
+
+        in_main = threading.current_thread() is threading.main_thread()
+        old = signal.signal(signal.SIGINT, on_sigint) if in_main else None
+        try:
+            th = threading.Thread(target=worker, name="plan", daemon=True)
+            th.start()
+            while not done.wait(0.1):
+                pass
+            # finishing: output off (also after a clean end), stop acquiring
+            if not self.shutdown.tripped:
+                self.shutdown.make_safe(ramp_s=None)
+                self.event("output_off", "end of plan: " + "; ".join(self.shutdown.actions)[:200])
+            else:
+                self.shutdown.done.wait(5)
+        finally:
+            self.monitor_stop.set()
+            self._stop_acquisition()
+            complete = not self.shutdown.tripped
+            status = EXIT_OK if complete else self.shutdown.trip.status
+            try:
+                summary = self.writer.close(complete=complete, raise_on_error=False)
+                if summary.errors and status == EXIT_OK:
+                    status = EXIT_STREAM
+                    self.print(f"# run file errors: {'; '.join(summary.errors)}")
+                self.summary = summary
+            except Exception as exc:
+                self.print(f"# closing the run file failed: {exc}")
+                status = status or EXIT_STREAM
+            if old is not None:
+                signal.signal(signal.SIGINT, old)
+        self.status = status
+        return status
+
+    def _stop_acquisition(self):
+        acq = self.acq
+        if acq is None:
+            return
+        # let the last samples after the output went off reach the file
+        target = acq.next_counter + self.block
+        t_end = time.monotonic() + 1.0
+        while acq.is_alive() and acq.next_counter < target and time.monotonic() < t_end:
+            time.sleep(0.01)
+        acq.stop_flag.set()
+        try:
+            self.rig.digitizer.abort()
+        except Exception:
+            pass
+        acq.join(5)
+
+    # ------------------------------------------------------------ plan execution
+
+    def run_plan(self):
+        plan = self.plan
+        segs = plan.segments()
+        rig = self.rig
+        # rest reference: where the fin sits before any drive
+        c0 = self.effective_counter()
+        n_rest = max(int(0.2 * self.fs), self.block)
+        self.wait_counter(c0 + n_rest)
+        x = self.ring.window(c0, c0 + n_rest, "displacement") if "displacement" in self.labels else None
+        if x is not None:
+            self.watchdog.rest_position = float(np.mean(x))
+        if rig.amplifier is not None:
+            try:
+                rig.amplifier.enable()
+            except RigError as exc:
+                self.fault(f"amplifier: {exc}")
+                raise Aborted(str(exc))
+            self.event("amplifier", f"enabled, gain {rig.amplifier_gain:g} V/V")
+        self.print(f"# plan {plan.name or plan.kind}: {len(segs)} segments, about "
+                   f"{plan.total_duration_s():.1f} s of drive; control channel "
+                   f"{plan.control_channel} [{plan.level_units}]; drive limit "
+                   f"{self.max_drive_vpp:g} Vpp")
+        gain_guess = {}          # frequency -> level per Vpp from the previous level
+        for seg in segs:
+            self.check()
+            if seg.kind == "sine":
+                self._sine(seg, len(segs), gain_guess)
+            elif seg.kind == "sweep":
+                self._sweep(seg, len(segs))
+            elif seg.kind == "random":
+                self._random(seg, len(segs))
+            self._rest(seg, len(segs))
+        self.print(f"[{self.now_s():8.2f} s] plan complete")
+
+    def _rest(self, seg, n_segs):
+        self.drive_off()
+        if seg.rest_s > 0:
+            c = self.effective_counter()
+            n = int(round(seg.rest_s * self.fs))
+            self.writer.begin_segment(-1, "rest", sample=c)
+            self.wait_counter(c + n)
+            self.writer.end_segment(sample=c + n - 1)
+            self.status_line(seg.index, n_segs, f"rest {seg.rest_s:g} s")
+
+    def _measure_sine(self, f, n_meas, settle_n, control):
+        c = self.effective_counter() + settle_n
+        self.wait_counter(c + n_meas)
+        x = self.ring.window(c, c + n_meas, control)
+        d = self.ring.window(c, c + n_meas, "drive") if "drive" in self.labels else None
+        a, _ = tone(x, self.fs, f)
+        return a, (tone(d, self.fs, f)[0] if d is not None else math.nan)
+
+    def _sine(self, seg, n_segs, gain_guess):
+        plan, g = self.plan, self.rig.generator
+        f, target, control = seg.frequency_hz, seg.level, plan.control_channel
+        units = seg.level_units
+        per = self.fs / f
+        # measurement: whole cycles, at least 0.1 s and 2 cycles; settle 3 cycles / 0.1 s
+        n_meas = whole_cycles(int(max(0.1 * self.fs, 2 * per)) + int(per), self.fs, f, 2)
+        settle_n = int(max(0.1 * self.fs, 3 * per))
+        gpv = gain_guess.get(f)
+        init = (target / gpv) if gpv else 0.05
+        ctl = SineLevelController(target, self.max_drive_vpp, initial_vpp=init)
+        self.drive_on(lambda a: g.configure_sine(f, a), ctl.propose())
+        self.event("drive", f"segment {seg.index}: sine {f:g} Hz, target {target:g} {units}")
+        while True:
+            vpp = self.ramp_to(ctl.propose())
+            level, drive_pk = self._measure_sine(f, n_meas, settle_n, control)
+            ok = ctl.update(vpp, level)      # LevelNotReachable propagates
+            self.status_line(seg.index, n_segs,
+                             f"sine {f:g} Hz level {target:g} {units}: drive {vpp:.4g} Vpp -> "
+                             f"{level:.4g} {units} ({ctl.error_db(level):+.2f} dB)"
+                             + (" ok" if ok else ""))
+            if level > 0:
+                gain_guess[f] = level / vpp
+            if ok:
+                break
+        self.event("level", f"segment {seg.index}: {level:.4g} {units} at {vpp:.4g} Vpp "
+                            f"({ctl.error_db(level):+.2f} dB) after {ctl.iterations} step(s)")
+        # settle at level, then the recorded dwell of whole cycles
+        settle = int(round(seg.settle_s * self.fs))
+        n_dwell = int(round(max(1, round(seg.duration_s * f)) * per))
+        start = max(self.effective_counter(), (self.ring.end or 0)) + settle
+        self.writer.begin_segment(seg.index, "sine", frequency_hz=f, target_level=target,
+                                  level_units=units, sample=start)
+        self.status_line(seg.index, n_segs, f"sine {f:g} Hz recording a {n_dwell / self.fs:.3g} s "
+                                            f"dwell after {seg.settle_s:g} s settling")
+        self.wait_counter(start + n_dwell)
+        m0 = start + n_dwell - whole_cycles(min(n_dwell, self.ring.cap // 2), self.fs, f, 1)
+        x = self.ring.window(m0, start + n_dwell, control)
+        achieved, _ = tone(x, self.fs, f) if x is not None else (math.nan, 0)
+        d = self.ring.window(m0, start + n_dwell, "drive") if "drive" in self.labels else None
+        drive_pk = tone(d, self.fs, f)[0] if d is not None else math.nan
+        self.writer.end_segment(achieved_level=achieved, sample=start + n_dwell - 1)
+        err = db(achieved / target) if achieved > 0 else -math.inf
+        self.event("segment_end", f"segment {seg.index}: sine {f:g} Hz, drive {vpp:.4g} Vpp "
+                                  f"({drive_pk:.4g} V peak measured), achieved {achieved:.4g} "
+                                  f"{units} ({err:+.2f} dB)")
+        if abs(err) > ctl.tolerance_db:
+            self.event("warning", f"segment {seg.index}: dwell level {err:+.2f} dB off target")
+        self.results.append(SegmentResult(seg.index, "sine", f, target, achieved, vpp, start,
+                                          start + n_dwell - 1))
+        self.status_line(seg.index, n_segs,
+                         f"sine {f:g} Hz dwell {n_dwell / self.fs:.3g} s: target {target:g} {units}, "
+                         f"achieved {achieved:.4g} {units} ({err:+.2f} dB), drive {vpp:.4g} Vpp")
+
+    def _sweep(self, seg, n_segs):
+        plan, g = self.plan, self.rig.generator
+        f0, f1, T = seg.frequency_hz, seg.stop_hz, seg.duration_s
+        target, control, units = seg.level, plan.control_channel, seg.level_units
+        # start: level control at the start frequency, as for a dwell
+        per = self.fs / f0
+        n_meas = whole_cycles(int(max(0.1 * self.fs, 2 * per)) + int(per), self.fs, f0, 2)
+        ctl = SineLevelController(target, self.max_drive_vpp, initial_vpp=0.05)
+        self.drive_on(lambda a: g.configure_sine(f0, a), ctl.propose())
+        while True:
+            vpp = self.ramp_to(ctl.propose())
+            level, _ = self._measure_sine(f0, n_meas, int(max(0.1 * self.fs, 3 * per)), control)
+            if ctl.update(vpp, level):
+                break
+        tracker = SweepTracker(target, self.max_drive_vpp, initial_vpp=vpp)
+        start = self.effective_counter()
+        n_total = int(round(T * self.fs))
+        self.writer.begin_segment(seg.index, "sweep", frequency_hz=f0, target_level=target,
+                                  level_units=units, sample=start)
+        self.status_line(seg.index, n_segs, f"sweep {f0:g} -> {f1:g} Hz in {T:.1f} s at "
+                                            f"{target:g} {units} (drive {vpp:.4g} Vpp)")
+        tick = self.block
+        c = start
+        clipped_once = False
+        last_print = start
+        while c < start + n_total:
+            t = (c - start) / self.fs
+            f = f0 * (f1 / f0) ** (t / T)
+            self.gen(lambda: setattr(g, "frequency", f))
+            c_next = c + tick
+            self.wait_counter(c_next)
+            n_win = whole_cycles(max(tick, int(2 * self.fs / f)) + 1, self.fs, f, 1)
+            x = self.ring.window(c_next - n_win, c_next, control)
+            if x is not None and c_next - n_win >= start:
+                level, _ = tone(x, self.fs, f)
+                new = tracker.update(level)
+                if abs(new - self.drive_vpp) > 1e-4:
+                    self.set_amplitude(new)
+                if tracker.clipping and not clipped_once:
+                    clipped_once = True
+                    self.event("warning", f"segment {seg.index}: drive at its limit "
+                                          f"{self.max_drive_vpp:g} Vpp near {f:.1f} Hz; level "
+                                          f"{level:.4g} {units} below target")
+            if c_next - last_print >= 2.0 * self.fs:
+                last_print = c_next
+                self.status_line(seg.index, n_segs, f"sweep at {f:7.2f} Hz: level "
+                                 f"{tracker.level:.4g} {units} (target {target:g}), drive "
+                                 f"{self.drive_vpp:.4g} Vpp")
+            c = c_next
+        self.writer.end_segment(achieved_level=tracker.level, sample=start + n_total - 1)
+        self.results.append(SegmentResult(seg.index, "sweep", f0, target, tracker.level,
+                                          self.drive_vpp, start, start + n_total - 1))
+        self.event("segment_end", f"segment {seg.index}: sweep {f0:g} -> {f1:g} Hz done")
+
+    def _random(self, seg, n_segs):
+        plan, g = self.plan, self.rig.generator
+        lo, hi = seg.band_hz
+        target, control, units = seg.level, plan.control_channel, seg.level_units
+        ctl = SineLevelController(target, self.max_drive_vpp, initial_vpp=0.1, max_iterations=12)
+        self.drive_on(lambda a: g.configure_noise(hi, a), ctl.propose())
+        n_meas = int(max(1.0 * self.fs, 20 * self.fs / lo))
+        from scipy.signal import butter, sosfiltfilt
+        sos = butter(2, [lo / (self.fs / 2), min(0.99, hi / (self.fs / 2))], btype="band", output="sos")
+        while True:
+            vpp = self.ramp_to(ctl.propose())
+            c = self.effective_counter() + int(0.2 * self.fs)
+            self.wait_counter(c + n_meas)
+            x = self.ring.window(c, c + n_meas, control)
+            level = rms(sosfiltfilt(sos, x))
+            ok = ctl.update(vpp, level)
+            self.status_line(seg.index, n_segs, f"random {lo:g}-{hi:g} Hz level {target:g} {units}:"
+                             f" drive {vpp:.4g} Vpp -> {level:.4g} ({ctl.error_db(level):+.2f} dB)")
+            if ok:
+                break
+        start = self.effective_counter()
+        n = int(round(seg.duration_s * self.fs))
+        self.writer.begin_segment(seg.index, "random", target_level=target, level_units=units,
+                                  sample=start)
+        self.wait_counter(start + n)
+        x = self.ring.window(start, start + n, control)
+        achieved = rms(sosfiltfilt(sos, x)) if x is not None else math.nan
+        self.writer.end_segment(achieved_level=achieved, sample=start + n - 1)
+        self.results.append(SegmentResult(seg.index, "random", math.nan, target, achieved, vpp,
+                                          start, start + n - 1))
+        self.status_line(seg.index, n_segs, f"random {seg.duration_s:g} s: achieved {achieved:.4g} "
+                                            f"{units} (target {target:g})")
