@@ -543,8 +543,11 @@ class SimDigitizer(ScpiDevice):
                     if not v.isprintable():
                         raise ScpiError(-150, "unit")
                 setattr(ch, attr, v)
-                if attr == "range_v":
-                    self._push_range(ch)
+            # Outside the digitizer's lock: the clock takes the rig's lock
+            # first and then this one, so taking them the other way round
+            # here could deadlock a CHAN:RANG sent while the clock runs.
+            if attr == "range_v":
+                self._push_range(ch)
         return s
 
     def _chq(self, attr):
