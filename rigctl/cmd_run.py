@@ -73,8 +73,11 @@ def run(args) -> int:
     out = Path(args.out) if args.out else Path(time.strftime("run-%Y%m%d-%H%M%S.h5", time.gmtime()))
     if out.exists() and not args.overwrite:
         raise _usage(f"{out} exists; choose another --out or give --overwrite")
-    if not out.parent.exists():
-        raise _usage(f"{out.parent} does not exist")
+    try:
+        # A new folder for a run is what an engineer means by --out runs/today/x.h5.
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _usage(f"{out.parent}: cannot create the folder ({exc.strerror})") from None
     rig = connect(args, plan)
     try:
         status, _ = execute(rig, plan, out, overwrite=bool(args.overwrite),
