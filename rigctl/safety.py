@@ -172,6 +172,24 @@ class Shutdown:
 
     _t_off = math.nan
 
+    def _tell(self, driver, action, done: str) -> bool:
+        """Do ``action``; if the instrument does not answer, reconnect once and
+        try again. Records what happened; True when it was done."""
+        try:
+            action()
+            self.actions.append(done)
+            return True
+        except Exception as exc:
+            self.actions.append(f"{done.split()[0]} did not answer ({exc}); retrying after reconnect")
+        try:
+            driver.reconnect()
+            action()
+            self.actions.append(f"{done} after reconnect")
+            return True
+        except Exception as exc:
+            self.actions.append(f"{done} FAILED: {exc}")
+            return False
+
     def make_safe(self, *, ramp_s: float | None = None) -> list[str]:
         """Ramp (optional), generator output off, amplifier disabled.
 
@@ -189,35 +207,16 @@ class Shutdown:
             except Exception as exc:   # the ramp is a courtesy; output off is what matters
                 self.actions.append(f"ramp failed: {exc}")
         if gen is not None:
-            try:
-                if getattr(gen, "_stale", False):
-                    # after a timeout a drain of the old connection takes ~0.1 s:
-                    # a fresh connection is quicker and cannot see a late reply
+            if getattr(gen, "_stale", False):
+                # After a timeout a drain of the old connection takes ~0.1 s:
+                # a fresh connection is quicker and cannot see a late reply.
+                try:
                     gen.reconnect()
-                gen.output_off()
+                except Exception:
+                    pass
+            if self._tell(gen, gen.output_off, "generator output off"):
                 self._t_off = time.monotonic()
-                self.actions.append("generator output off")
-            except Exception as exc:
-                self.actions.append(f"generator did not answer ({exc}); retrying after reconnect")
-                try:
-                    gen.reconnect()
-                    gen.output_off()
-                    self._t_off = time.monotonic()
-                    self.actions.append("generator output off after reconnect")
-                except Exception as exc2:
-                    self.actions.append(f"generator output off FAILED: {exc2}")
         if amp is not None:
-            try:
-                amp.disable()
-                if not math.isfinite(self._t_off):
-                    self._t_off = time.monotonic()
-                self.actions.append("amplifier disabled")
-            except Exception as exc:
-                self.actions.append(f"amplifier did not answer ({exc})")
-                try:
-                    amp.reconnect()
-                    amp.disable()
-                    self.actions.append("amplifier disabled after reconnect")
-                except Exception as exc2:
-                    self.actions.append(f"amplifier disable FAILED: {exc2}")
+            if self._tell(amp, amp.disable, "amplifier disabled") and not math.isfinite(self._t_off):
+                self._t_off = time.monotonic()
         return list(self.actions)
