@@ -235,10 +235,10 @@ class BreakpointProblem:
             b1, b2 = s1c[k], s2c[k]
             step = g[1] - g[0]
         if polish:
-            b1, b2 = self._polish(b1, b2, step)
+            b1, b2 = self._polish(b1, b2, step, maxiter=200 if window is None else 40)
         return self.solve(b1, b2)
 
-    def _polish(self, b1, b2, step):
+    def _polish(self, b1, b2, step, maxiter=200):
         """Down to the exact optimum from the last grid cell: the profiled
         cost is smooth between samples, so a simplex closes the gap a grid
         leaves (about 3e-5 of the cost at the default grid)."""
@@ -248,7 +248,7 @@ class BreakpointProblem:
         res = optimize.minimize(lambda z: float(self.costs(z[0], z[1])[0]), [b1, b2],
                                 method="Nelder-Mead",
                                 options=dict(xatol=1e-4 * step, fatol=1e-13 * max(c0, 1e-300),
-                                             maxiter=200, initial_simplex=[[b1, b2], [b1 + step, b2],
+                                             maxiter=maxiter, initial_simplex=[[b1, b2], [b1 + step, b2],
                                                                            [b1, b2 + step]]))
         if np.isfinite(res.fun) and res.fun <= c0:
             return float(res.x[0]), float(res.x[1])

@@ -182,7 +182,7 @@ def _bootstrap(gd: GroupData, sol, sol_band, offsets, n_boot, seed, fixed_J):
             q = q + offsets[seg]
         try:
             b = BreakpointProblem(q, qd, qdd, load, fixed_J=fixed_J, noise=noise).search(
-                window=(sol.s1, sol.s2, hw), refine=3, polish=False)
+                window=(sol.s1, sol.s2, hw), refine=3)
         except ValueError:
             continue
         b = shift(b, sol, sol_band)
