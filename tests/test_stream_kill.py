@@ -124,7 +124,9 @@ def test_kill_9_keeps_every_flushed_sample(tmp_path):
         must_have = before[-1] if before else 0
         n = check_consistent(path, fs)
         assert n >= must_have, f"trial {trial}: {n} rows on disk, {must_have} were put >= 1 s before the kill"
-        assert n <= reader.puts[-1][1]
+        # Nothing beyond what was produced: the writer may have stored the
+        # block whose "put" line the kill cut off (it prints after put()).
+        assert n <= reader.puts[-1][1] + 1024
 
         rec = read_run(path)
         assert rec.complete is False
