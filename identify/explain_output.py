@@ -100,30 +100,50 @@ def _piece_of_unit(pr):
     return out
 
 
-def evidence(trial: ex.Trial, n_units: int, params: dict, runner_up=None) -> str:
+def evidence(trial: ex.Trial, n_units: int, params: dict, runner_up=None, *, rotational=True) -> str:
     text = (f"Adding {physics_name(trial.term)} lowers the held-out restoring-force error by "
             f"{100 * trial.gain:.1f} % on average over {n_units} held-out units "
-            f"(sign-flip p = {trial.p:.1g}); " + _param_text(trial.term, params))
+            f"(sign-flip p = {trial.p:.1g}); " + params_text(params, param_units(rotational)))
     if runner_up is not None:
         text += (f"; the closest alternative, {runner_up.term.replace(':', ' on ')}, "
                  f"explains {100 * runner_up.gain:.1f} %")
     return text + "."
 
 
-def _param_text(term, p):
-    if term.startswith("sensor_delay:"):
-        return f"the {p['channel']} channel lags by {1e3 * p['delay_s']:.3f} ms"
-    if term == "cubic_stiffness":
-        return f"k3 = {p['k3']:.4g}"
-    if term == "quadratic_damping":
-        return f"c2 = {p['c2']:.4g}"
-    if term == "hysteresis":
-        return f"saturation moment Fh = {p['Fh']:.4g}, pre-sliding stiffness {p['pre_sliding_stiffness']:.4g}"
-    if term == "parameter_drift":
-        return f"stiffness changes by {100 * p['stiffness_change']:+.2f} % from start to end"
-    if term == "unmodelled_mode":
-        return f"a mode at {p['frequency_hz']:.1f} Hz with modal inertia {p['modal_inertia']:.3g}"
-    return ", ".join(f"{k} = {v:.4g}" for k, v in p.items() if isinstance(v, float))
+def param_units(rotational: bool) -> dict:
+    """Units of every reported parameter, rotational or translational."""
+    if rotational:
+        q, f, J = "rad", "N·m", "kg·m²"
+    else:
+        q, f, J = "m", "N", "kg"
+    return {"k3": f"{f}/{q}³", "c2": f"{f}·s²/{q}²", "Fh": f, "pre_sliding_stiffness": f"{f}/{q}",
+            "rate_per_unit": f"1/{q}", "frequency_hz": "Hz", "modal_inertia": J, "mode_inertia": J,
+            "s1": q, "s2": q, "K1": f"{f}/{q}", "K2": f"{f}/{q}", "K3": f"{f}/{q}", "K": f"{f}/{q}",
+            "Fc": f, "C1": f"{f}·s/{q}", "P": f, "J": J}
+
+
+def fmt_param(name, v, units) -> str:
+    if isinstance(v, str):
+        return f"{name} = {v}"
+    if not isinstance(v, (int, float, np.floating)):
+        return f"{name} = {v}"
+    if name == "stiffness_change":
+        return f"stiffness change {100 * v:+.2f} % from start to end"
+    if name == "delay_s":
+        return f"delay {1e3 * v:.3f} ms"
+    if name == "damping_ratio":
+        return f"damping ratio {v:g} (assumed)"
+    u = units.get(name, "")
+    return f"{name} = {v:.4g}" + (f" {u}" if u else "")
+
+
+def params_text(params: dict, units) -> str:
+    """A finding's parameters as one line with their units (terminal, JSON
+    evidence and report alike)."""
+    p = dict(params)
+    p.pop("model", None)
+    head = f"{p.pop('channel')} channel: " if "channel" in p else ""
+    return head + "; ".join(fmt_param(k, v, units) for k, v in p.items())
 
 
 def build(result: ex.Result, *, response=None) -> dict:
@@ -145,7 +165,7 @@ def build(result: ex.Result, *, response=None) -> dict:
         after_h = ex.heldout_residuals(pr, trial.model)
         out["findings"].append({
             "physics": physics_name(trial.term),
-            "evidence": evidence(trial, pr.n_units, params, runner_up),
+            "evidence": evidence(trial, pr.n_units, params, runner_up, rotational=rot),
             "where": where(pr, before, trial.model),
             "parameters": {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in params.items()},
             "nrmse_before": ex.nrmse(pr, before), "nrmse_after": ex.nrmse(pr, trial.model),

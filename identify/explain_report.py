@@ -40,7 +40,7 @@ import numpy as np
 from . import catalogue as cat
 from . import explain as ex
 from .conditioning import _hinge_channels
-from .explain_output import physics_name
+from .explain_output import fmt_param, param_units, params_text, physics_name
 from .explain_response import to_simulation
 from .forcestate import _save_fig, _write_text, axis_labels
 from .simulate import simulate_hinge
@@ -827,38 +827,6 @@ def plot_response(M: _Models, rec, path: Path, d: dict | None = None) -> Path:
 # 5. The summary
 # --------------------------------------------------------------------------
 
-def _param_units(rotational: bool) -> dict:
-    if rotational:
-        q, f, J = "rad", "N·m", "kg·m²"
-    else:
-        q, f, J = "m", "N", "kg"
-    return {"k3": f"{f}/{q}³", "c2": f"{f}·s²/{q}²", "Fh": f, "pre_sliding_stiffness": f"{f}/{q}",
-            "rate_per_unit": f"1/{q}", "frequency_hz": "Hz", "modal_inertia": J, "mode_inertia": J,
-            "s1": q, "s2": q, "K1": f"{f}/{q}", "K2": f"{f}/{q}", "K3": f"{f}/{q}", "K": f"{f}/{q}",
-            "Fc": f, "C1": f"{f}·s/{q}", "P": f, "J": J}
-
-
-def _fmt_param(name, v, units) -> str:
-    if isinstance(v, str):
-        return f"{name} = {v}"
-    if not isinstance(v, (int, float, np.floating)):
-        return f"{name} = {v}"
-    if name == "stiffness_change":
-        return f"stiffness change {100 * v:+.2f} % from start to end"
-    if name == "delay_s":
-        return f"delay {1e3 * v:.3f} ms"
-    if name == "damping_ratio":
-        return f"damping ratio {v:g} (assumed)"
-    u = units.get(name, "")
-    return f"{name} = {v:.4g}" + (f" {u}" if u else "")
-
-
-def _params_text(params: dict, units) -> str:
-    p = dict(params)
-    p.pop("model", None)
-    head = f"{p.pop('channel')} channel: " if "channel" in p else ""
-    return head + "; ".join(_fmt_param(k, v, units) for k, v in p.items())
-
 
 NO_FINDING = ("No missing physics: the recording holds nothing the baseline cannot explain "
               "within its noise (no candidate passed the held-out rule).")
@@ -904,7 +872,7 @@ def _significance(f) -> str:
 
 def summary_markdown(rec, result, d: dict, figures: list[str]) -> str:
     rot = result.prepared.ctx.rotational
-    units = _param_units(rot)
+    units = param_units(rot)
     force = "restoring moment" if rot else "restoring force"
     source = d.get("source") or getattr(rec, "source", "")
     L = [f"# identify explain: {source}", ""]
@@ -921,7 +889,7 @@ def summary_markdown(rec, result, d: dict, figures: list[str]) -> str:
                     if None not in resp else "."))
         L.append("")
         for f in fnd:
-            L.append(f"- **{f['physics']}**: {_params_text(f['parameters'], units)} "
+            L.append(f"- **{f['physics']}**: {params_text(f['parameters'], units)} "
                      f"(held-out NRMSE {_pct(f['heldout_nrmse_before'])} → {_pct(f['heldout_nrmse_after'])})")
     else:
         L.append(f"**Verdict:** {NO_FINDING}")
@@ -941,7 +909,7 @@ def summary_markdown(rec, result, d: dict, figures: list[str]) -> str:
             ts = w.get("time_s", [float("nan")] * 2)
             where = (f"{w.get('state', '-')}; segments {seg_txt}; t = {ts[0]:.1f}–{ts[1]:.1f} s; "
                      f"f = {fr} Hz")
-            L.append(f"| {i} | {f['physics']} | {_params_text(f['parameters'], units)} | "
+            L.append(f"| {i} | {f['physics']} | {params_text(f['parameters'], units)} | "
                      f"{_pct(f['heldout_nrmse_before'])} → {_pct(f['heldout_nrmse_after'])} | "
                      f"{100 * f['heldout_gain']:.1f} % | {_significance(f)} | {where} |")
         L.append("")
@@ -972,7 +940,7 @@ def summary_markdown(rec, result, d: dict, figures: list[str]) -> str:
     L.append(f"{' + '.join(base['terms'])}"
              + (", parameters used as given (not refitted)." if fixed else ", fitted to this recording."))
     L.append("")
-    L.append("Parameters: " + "; ".join(_fmt_param(k, v, units) for k, v in base["parameters"].items())
+    L.append("Parameters: " + "; ".join(fmt_param(k, v, units) for k, v in base["parameters"].items())
              + (f"; free-play gap s1 = {result.baseline.nl['freeplay'][0]:.4g} {units['s1']}, "
                 f"s2 = {result.baseline.nl['freeplay'][1]:.4g} {units['s2']}"
                 if "freeplay" in result.baseline.nl else "") + ".")
