@@ -124,15 +124,32 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        status = int(args.func(args) or 0)
     except UsageError as exc:
         print(f"rigctl: {exc}", file=sys.stderr)
-        return 2
+        status = 2
     except KeyboardInterrupt:
-        return 130
+        status = 130
     except BrokenPipeError:
         # Output piped into head and closed: not an error of ours.
-        return 0
+        status = 0
+    _exit_if_hdf5_lost(status)
+    return status
+
+
+def _exit_if_hdf5_lost(status: int) -> None:
+    """After a run file failed to close (disk full), HDF5 may crash while it
+    shuts down (it did: segfault at exit); the file is as good as it gets
+    already, so leave without the library's exit handlers."""
+    stream = sys.modules.get("rigctl.stream")
+    if stream is not None and stream.hdf5_state_lost():
+        import os
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except Exception:
+            pass
+        os._exit(status)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -71,20 +71,37 @@ def run(args) -> int:
     except PlanError as exc:
         raise _usage(str(exc)) from None
     out = Path(args.out) if args.out else Path(time.strftime("run-%Y%m%d-%H%M%S.h5", time.gmtime()))
-    if out.exists() and not args.overwrite:
-        raise _usage(f"{out} exists; choose another --out or give --overwrite")
     try:
         # A new folder for a run is what an engineer means by --out runs/today/x.h5.
         out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise _usage(f"{out.parent}: cannot create the folder ({exc.strerror})") from None
-    rig = connect(args, plan)
+    # The write lock first, before the file or the instruments are touched: a run
+    # being written is never replaced, --overwrite or not (the RunWriter takes it again).
+    from .runlock import RunLocked, acquire, lock_path
+    from .stream import free_space_problem
     try:
-        status, _ = execute(rig, plan, out, overwrite=bool(args.overwrite),
-                            simulated=bool(args.sim))
-        return status
+        lock = acquire(out)
+    except RunLocked as exc:
+        raise _usage(str(exc)) from None
+    except OSError as exc:
+        raise _usage(f"{out}: cannot create the lock file {lock_path(out).name} "
+                     f"({exc.strerror or exc})") from None
+    try:
+        if out.exists() and not args.overwrite:
+            raise _usage(f"{out} exists; choose another --out or give --overwrite")
+        problem = free_space_problem(out)
+        if problem:
+            raise _usage(problem)
+        rig = connect(args, plan)
+        try:
+            status, _ = execute(rig, plan, out, overwrite=bool(args.overwrite),
+                                simulated=bool(args.sim))
+            return status
+        finally:
+            rig.close()
     finally:
-        rig.close()
+        lock.release()
 
 
 def execute(rig, plan, out, *, overwrite=False, simulated=False, printer=None, engine_hook=None):

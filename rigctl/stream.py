@@ -48,6 +48,32 @@ Nothing is dropped silently
 * A run with errors ends with ``complete = False`` and an ``end`` event
   giving the errors, and :meth:`RunWriter.close` raises :class:`StreamError`.
 
+One writer, and a full disk
+---------------------------
+* :meth:`RunWriter.start` takes the run file's write lock
+  (:mod:`rigctl.runlock`, a sidecar ``RUN.h5.lock``) before it touches the
+  file: a second writer gets :class:`StreamError` naming the first (pid,
+  host).  ``mode="w"`` (``--overwrite``) builds the new file under a
+  temporary name and renames it over the old one only once the run is
+  created and flushed, so a failed start leaves the old file as it was.
+* Before each chunk is written the free space of the file system is
+  checked: when fewer than ``reserve_bytes`` (default 1 MiB,
+  ``RIGCTL_DISK_RESERVE_BYTES``) would be left, the writer stops taking
+  samples (``disk_full`` event, an error, :meth:`put` raises) but still
+  closes the file cleanly in the reserve, so it ends ``complete = False``
+  with every sample up to there.  At start, less free space than the
+  reserve refuses the run before a file is created.
+* A write or flush that fails anyway (another program filled the disk,
+  I/O error) is fatal at once: the writer thread stops, tells ``on_error``
+  with a one-line reason, tries one ``close`` and never touches the file
+  again; the file keeps every sample of the last good flush.  HDF5 cannot
+  always shut down after such a failure (it crashed the interpreter at
+  exit), so :func:`hdf5_state_lost` then says so and ``rigctl`` leaves
+  with ``os._exit``.
+* Fault switch for tests: ``fail_after_bytes`` (or the environment
+  variable ``RIGCTL_FAULT_WRITE_LIMIT_BYTES``) makes the writer fail with
+  ``ENOSPC`` once that many sample bytes were handed to HDF5.
+
 Example::
 
     w = RunWriter("run.h5", specs, sample_rate_hz=51200, plan=plan.to_dict(),
@@ -62,9 +88,11 @@ Example::
 
 from __future__ import annotations
 
+import errno
 import getpass
 import math
 import os
+import re
 import queue
 import socket
 import threading
@@ -77,10 +105,81 @@ import numpy as np
 from identify.runfile import (ChannelSpec, append_rows, create_run_group, event_row,
                               finish_run, utc_now_iso)
 
+from . import runlock
 from .blocks import Block
 
 __all__ = ["RunWriter", "StreamError", "Overflow", "StreamSummary", "software_version",
-           "default_chunk_rows"]
+           "default_chunk_rows", "hdf5_state_lost", "free_space_problem"]
+
+#: Environment variable of the fault switch: fail with ENOSPC after this many sample bytes.
+FAULT_ENV = "RIGCTL_FAULT_WRITE_LIMIT_BYTES"
+#: Environment variable overriding the free space kept in reserve [bytes].
+RESERVE_ENV = "RIGCTL_DISK_RESERVE_BYTES"
+#: Free space the writer keeps to close the file cleanly when the disk fills [bytes].
+DEFAULT_RESERVE_BYTES = 1 << 20
+
+# h5py objects of files whose close failed: kept alive, because freeing them
+# makes HDF5 retry the failed writes (tracebacks from __dealloc__).
+_lost: list = []
+
+
+def hdf5_state_lost() -> bool:
+    """True once a run file could not be closed after a write error: HDF5 may
+    then crash while it shuts down, so the process should end with ``os._exit``."""
+    return bool(_lost)
+
+
+def _env_int(name, default):
+    text = os.environ.get(name)
+    if text is None or not text.strip():
+        return default
+    try:
+        return int(float(text))
+    except ValueError:
+        raise ValueError(f"environment variable {name}={text!r}: expected a number of bytes") from None
+
+
+def _free_bytes(folder) -> int | None:
+    try:
+        st = os.statvfs(folder)
+    except (OSError, AttributeError):
+        return None
+    return int(st.f_bavail) * int(st.f_frsize)
+
+
+def free_space_problem(path, reserve_bytes=None) -> str | None:
+    """A one-line reason when the file system of ``path`` has less free
+    space than the writer's reserve, else None."""
+    reserve = _env_int(RESERVE_ENV, DEFAULT_RESERVE_BYTES) if reserve_bytes is None else int(reserve_bytes)
+    folder = Path(path).parent
+    free = _free_bytes(folder if str(folder) else ".")
+    if reserve > 0 and free is not None and free < reserve:
+        return (f"{Path(path).parent}: disk full ({free} bytes free; a run file needs at "
+                f"least {reserve} free to start)")
+    return None
+
+
+def describe_write_error(exc: BaseException) -> str:
+    """A short reason for a failed write: HDF5 messages carry the OS error
+    deep inside a long text."""
+    code = getattr(exc, "errno", None)
+    text = str(exc)
+    m = re.search(r"errno = (\d+)", text)
+    if code is None and m:
+        code = int(m.group(1))
+    if code == errno.ENOSPC or "No space left" in text:
+        return "no space left on device"
+    if code == errno.EDQUOT:
+        return "disk quota exceeded"
+    if code == errno.EFBIG:
+        return "file too large for this file system"
+    if code is not None and code in errno.errorcode:
+        return os.strerror(code).lower()
+    m = re.search(r"error message = '([^']*)'", text)
+    if m:
+        return m.group(1)
+    first = text.splitlines()[0] if text else type(exc).__name__
+    return first[:200]
 
 #: Longest a flushed-data horizon may lag the acquisition [s].
 FLUSH_INTERVAL_S = 0.5
@@ -94,6 +193,10 @@ class StreamError(RuntimeError):
 
 class Overflow(StreamError):
     """The writer did not keep up: the queue stayed full and a block was refused."""
+
+
+class DiskFull(StreamError):
+    """The file system is (nearly) full: the writer stopped taking samples."""
 
 
 def software_version() -> str:
@@ -171,13 +274,19 @@ class RunWriter:
     fsync_interval_s : ``os.fsync`` at most this often (None: never).
     on_error : called (from the writer thread) with the message of each error
         as it is detected, e.g. to abort the drive at once.
+    reserve_bytes : free space kept to close the file cleanly when the disk
+        fills (default ``RIGCTL_DISK_RESERVE_BYTES`` or 1 MiB; 0: no check).
+    fail_after_bytes : fault switch for tests (default
+        ``RIGCTL_FAULT_WRITE_LIMIT_BYTES``): writes fail with ENOSPC once this
+        many sample bytes were written.
     """
 
     def __init__(self, path, channel_specs, *, sample_rate_hz, run="run001", plan=None,
                  instruments=None, sensors=None, operator=None, host=None, arm_length_m=None,
                  start_time=None, mode="w-", first_sample=0, chunk_rows=None,
                  queue_blocks=256, put_timeout_s=1.0, flush_interval_s=FLUSH_INTERVAL_S,
-                 fsync_interval_s=1.0, finish_timeout_s=2.0, on_error=None):
+                 fsync_interval_s=1.0, finish_timeout_s=2.0, on_error=None,
+                 reserve_bytes=None, fail_after_bytes=None):
         if mode not in ("w-", "w", "a"):
             raise ValueError(f"mode {mode!r}: expected 'w-', 'w' or 'a'")
         specs = list(channel_specs)
@@ -209,6 +318,16 @@ class RunWriter:
         self.fsync_interval_s = fsync_interval_s
         self.finish_timeout_s = float(finish_timeout_s)
         self.on_error = on_error
+        self.reserve_bytes = (_env_int(RESERVE_ENV, DEFAULT_RESERVE_BYTES) if reserve_bytes is None
+                              else int(reserve_bytes))
+        self.fail_after_bytes = (_env_int(FAULT_ENV, None) if fail_after_bytes is None
+                                 else int(fail_after_bytes))
+        self._bytes_written = 0
+        self._row_bytes = sum(np.dtype(s.dtype).itemsize for s in specs) + 8   # + the counter
+        self._run_lock = None
+        self._disk_full = None                # message once the writer stopped for lack of space
+        self._rows_lost = 0                   # rows refused after the disk filled
+        self._rows_flushed = 0
 
         # producer side (any thread calling put/event/...)
         self._lock = threading.Lock()
@@ -222,6 +341,7 @@ class RunWriter:
         # writer side
         self._thread: threading.Thread | None = None
         self._fatal: BaseException | None = None
+        self._fatal_msg = ""
         self._errors: list[str] = []
         self._file = None
         self._group = None
@@ -258,16 +378,53 @@ class RunWriter:
         return False
 
     def start(self) -> "RunWriter":
-        """Create the file and the run (in the calling thread, so a bad path
-        raises here), switch to SWMR and start the writer thread."""
-        import h5py
-
+        """Take the write lock, create the file and the run (in the calling
+        thread, so a bad path raises here), switch to SWMR and start the
+        writer thread.  On failure nothing new is left on disk."""
         if self._started:
             raise RuntimeError("RunWriter already started")
         try:
-            f = h5py.File(self.path, self._mode, libver="latest")
+            self._run_lock = runlock.acquire(self.path)
+        except runlock.RunLocked as exc:
+            raise StreamError(str(exc)) from None
+        except OSError as exc:
+            raise StreamError(f"{self.path}: cannot create the lock file "
+                              f"{runlock.lock_path(self.path).name} ({exc.strerror or exc})") from None
+        try:
+            self._create()
+        except BaseException:
+            self._run_lock.release()
+            self._run_lock = None
+            raise
+        self._started = True
+        self._thread = threading.Thread(target=self._run, name=f"RunWriter[{self.path.name}]",
+                                        daemon=True)
+        self._thread.start()
+        return self
+
+    def _create(self):
+        import h5py
+
+        if self._mode == "w-" and self.path.exists():
+            raise StreamError(f"{self.path}: cannot create the run file (it exists)")
+        problem = free_space_problem(self.path, self.reserve_bytes)
+        if problem:
+            raise StreamError(problem)
+        # --overwrite: the old file stays until the new run is created and flushed.
+        if self._mode == "w":
+            target = self.path.with_name(f".{self.path.name}.new-{os.getpid()}")
+            new_file = True
+        else:
+            target = self.path
+            new_file = self._mode == "w-" or not self.path.exists()
+        try:
+            f = h5py.File(target, "w" if self._mode == "w" else self._mode, libver="latest")
         except (OSError, FileExistsError) as exc:
-            raise StreamError(f"{self.path}: cannot create the run file ({exc})") from None
+            mine = new_file and not isinstance(exc, FileExistsError)
+            self._discard(None, target if mine else None)
+            raise StreamError(f"{self.path}: cannot create the run file "
+                              f"({describe_write_error(exc)})") from None
+        self._file = f
         try:
             m = self._meta
             self._group = create_run_group(
@@ -281,35 +438,48 @@ class RunWriter:
             self._segments_ds = self._group["segments"]
             self._events_ds = self._group["events"]
             f.swmr_mode = True
+            self._t0_wall = time.time()
+            self._last_flush = self._last_fsync = time.monotonic()
+            self._append_event(self._t0_wall, 0, "start", f"{software_version()} streaming at "
+                                                           f"{self.sample_rate_hz:g} Hz")
+            self._flush(force_fsync=True)
+            if target != self.path:
+                os.replace(target, self.path)
         except Exception as exc:
-            f.close()
-            raise StreamError(f"{self.path}: cannot set up run {self.run!r} for streaming ({exc})") from None
-        self._file = f
-        self._t0_wall = time.time()
-        self._last_flush = self._last_fsync = time.monotonic()
-        self._append_event(self._t0_wall, 0, "start", f"{software_version()} streaming at "
-                                                       f"{self.sample_rate_hz:g} Hz")
-        self._flush(force_fsync=True)
-        self._started = True
-        self._thread = threading.Thread(target=self._run, name=f"RunWriter[{self.path.name}]",
-                                        daemon=True)
-        self._thread.start()
-        return self
+            self._file = None
+            self._discard(f, target if new_file else None)
+            raise StreamError(f"{self.path}: cannot set up run {self.run!r} for streaming "
+                              f"({describe_write_error(exc)})") from None
+
+    def _discard(self, f, path):
+        """Close ``f`` after a failed start and remove ``path`` (a file this writer created)."""
+        self._datasets, self._counter_ds, self._segments_ds, self._events_ds = [], None, None, None
+        self._group = None
+        if f is not None:
+            try:
+                f.close()
+            except Exception:
+                _lost.append(f)
+        if path is not None:
+            try:
+                os.unlink(path)
+            except OSError:
+                pass
 
     # ------------------------------------------------------------ producer API
 
     @property
     def error(self) -> str | None:
         """The first error recorded so far (gap, overflow, write failure), or None."""
-        if self._fatal is not None:
-            return f"writing {self.path} failed: {self._fatal}"
+        if self._fatal is not None and not self._errors:
+            return self._fatal_msg
         return self._errors[0] if self._errors else None
 
     @property
     def errors(self) -> list[str]:
         out = list(self._errors)
         if self._fatal is not None:
-            out.append(f"writing {self.path} failed: {self._fatal}")
+            out.append(self._fatal_msg)
         return out
 
     @property
@@ -322,6 +492,8 @@ class RunWriter:
         for ``put_timeout_s`` (the block is then NOT written, and the file
         says so), :class:`StreamError` when the writer has failed."""
         self._check_open()
+        if self._disk_full is not None:
+            raise DiskFull(self._disk_full)
         n = self._validate(block)
         if n == 0:
             return
@@ -395,8 +567,12 @@ class RunWriter:
             try:
                 self._finish(status == "complete")
             except Exception as exc:   # the data are safe; only the end marker is missing
-                self._errors.append(f"cannot mark the end of run {self.run!r} ({exc})")
+                self._errors.append(f"cannot mark the end of run {self.run!r} "
+                                    f"({describe_write_error(exc)})")
                 status = "error"
+        if self._run_lock is not None:
+            self._run_lock.release()
+            self._run_lock = None
         s = StreamSummary(path=str(self.path), run=self.run, samples=self._rows_written,
                           blocks=self._n_blocks, status=status, errors=self.errors,
                           events=self._n_events, segments=self._n_segments,
@@ -422,7 +598,7 @@ class RunWriter:
         if self._closed:
             raise RuntimeError("RunWriter is closed")
         if self._fatal is not None:
-            raise StreamError(self.error)
+            raise StreamError(self._fatal_msg)
 
     def _validate(self, block: Block) -> int:
         data = block.data
@@ -477,20 +653,28 @@ class RunWriter:
                         self._write_pending(all_rows=True)   # a part chunk: the deadline wins
                     else:
                         self._flush()
-        except BaseException as exc:  # disk full, file removed, ...: surface it to the producer
+        except BaseException as exc:  # disk full, I/O error, ...: stop writing at once
+            fs = self.sample_rate_hz
+            self._fatal_msg = (f"writing {self.path} failed: {describe_write_error(exc)}; the file "
+                               f"keeps the {self._rows_flushed} samples "
+                               f"({self._rows_flushed / fs:.2f} s) of the last good flush")
             self._fatal = exc
+            self._pending, self._pending_rows = [], 0
             if self.on_error:
                 try:
-                    self.on_error(f"writing {self.path} failed: {exc}")
+                    self.on_error(self._fatal_msg)
                 except Exception:
                     pass
         finally:
             f, self._file = self._file, None
             if f is not None:
+                # One close, from this thread only; if HDF5 cannot finish it, every
+                # handle is kept alive: freeing one makes HDF5 retry the failed writes.
                 try:
                     f.close()
                 except Exception:
-                    pass
+                    _lost.append((f, self._group, self._datasets, self._counter_ds,
+                                  self._segments_ds, self._events_ds))
 
     def _error(self, message):
         self._errors.append(message)
@@ -559,6 +743,9 @@ class RunWriter:
     def _handle_block(self, block: Block):
         first = int(block.first_sample)
         n = block.n_samples
+        if self._disk_full is not None:
+            self._rows_lost += n          # queued before put() began refusing
+            return
         if self._first_counter is None:
             self._first_counter = first
             if self._expected is None:
@@ -620,6 +807,16 @@ class RunWriter:
             k = (total // self.chunk_rows) * self.chunk_rows - self._rows_written
             if k <= 0:
                 return
+        need = k * self._row_bytes
+        if self.reserve_bytes > 0:
+            free = _free_bytes(self.path.parent)
+            if free is not None and free - need < self.reserve_bytes:
+                self._stop_disk_full(free)
+                return
+        if self.fail_after_bytes is not None and self._bytes_written + need > self.fail_after_bytes:
+            raise OSError(errno.ENOSPC, f"No space left on device (fault switch {FAULT_ENV}="
+                                        f"{self.fail_after_bytes})")
+        self._bytes_written += need
         if len(self._pending) == 1:
             counters, data = self._pending[0]
         else:
@@ -646,8 +843,21 @@ class RunWriter:
         self._pending_rows = rest
         self._flush()
 
+    def _stop_disk_full(self, free):
+        """Stop taking samples while there is still room to close the file cleanly."""
+        fs = self.sample_rate_hz
+        self._rows_lost += self._pending_rows
+        self._pending, self._pending_rows = [], 0
+        self._disk_full = (f"{self.path}: disk full ({free} bytes free, {self.reserve_bytes} kept "
+                           f"to close the file); recording stopped after {self._rows_written} "
+                           f"samples ({self._rows_written / fs:.2f} s)")
+        self._append_event(time.time(), self._rows_written, "disk_full", self._disk_full)
+        self._error(self._disk_full)
+        self._flush(force_fsync=True)
+
     def _flush(self, force_fsync=False):
         self._file.flush()
+        self._rows_flushed = self._rows_written
         self._tables_dirty = False
         self._n_flushes += 1
         now = time.monotonic()
