@@ -95,12 +95,14 @@ def cmd_sim(args) -> int:
 # ---------------------------------------------------------------------------
 
 def _register_run_file_commands():
-    from . import cmd_export, cmd_info, cmd_monitor
+    from . import cmd_export, cmd_info, cmd_monitor, cmd_recover
     COMMANDS["info"] = ("describe a run file (also one being written or crashed)",
                         cmd_info.add_arguments, cmd_info.run)
     COMMANDS["export"] = ("export a run as UFF 58 time data or CSV",
                           cmd_export.add_arguments, cmd_export.run)
     COMMANDS["monitor"] = ("watch a run being written", cmd_monitor.add_arguments, cmd_monitor.run)
+    COMMANDS["recover"] = ("make a crash-left run file a normal closed file (marked incomplete)",
+                           cmd_recover.add_arguments, cmd_recover.run)
 
 
 _register_run_file_commands()
