@@ -1,0 +1,116 @@
+"""One writer per run file: a second `rigctl run` on the same --out (with or
+without --overwrite) exits 2 naming the first; the first run's file stays
+valid; readers are never blocked by the lock."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from identify.runfile import ChannelSpec, read_run
+from rigctl import runlock
+from rigctl.stream import RunWriter, StreamError
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_stream_kill import LineReader, check_consistent, spawn_writer  # noqa: E402
+
+BIN = Path(sys.executable).parent
+RIGCTL = str(BIN / "rigctl")
+PLAN = ["--frequencies", "30", "--levels", "8", "--dwell", "3", "--settle", "0.2", "--rest", "0.2"]
+
+
+def _rigctl(*args, timeout=60):
+    return subprocess.run([RIGCTL, *args], capture_output=True, text=True, timeout=timeout,
+                          env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+
+def test_second_run_on_the_same_out_exits_2_naming_the_first(tmp_path):
+    out = tmp_path / "RUN.h5"
+    first = subprocess.Popen([RIGCTL, "run", "stepped-sine", "--sim", "--out", str(out), *PLAN],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    lines = []
+    th = threading.Thread(target=lambda: lines.extend(first.stdout), daemon=True)
+    th.start()
+    try:
+        t_end = time.monotonic() + 60
+        while not any(l.startswith("[") for l in lines):       # driving, file being written
+            assert first.poll() is None and time.monotonic() < t_end, "".join(lines)
+            time.sleep(0.05)
+        for extra in ([], ["--overwrite"]):
+            r = _rigctl("run", "stepped-sine", "--sim", "--fast", "--out", str(out), *PLAN, *extra)
+            err = [l for l in r.stderr.splitlines() if l.strip()]
+            assert r.returncode == 2, r.stderr
+            assert len(err) == 1 and "Traceback" not in r.stderr, r.stderr
+            assert f"being written by pid {first.pid} on host " in err[0], err[0]
+            assert not any(l.startswith("[") for l in r.stdout.splitlines())   # nothing driven
+            # readers are not blocked while it writes
+            info = _rigctl("info", str(out), "--json")
+            assert info.returncode == 0, info.stderr
+            assert json.loads(info.stdout)["state"] == "open-or-crashed"
+        assert first.poll() is None, "the first run should still be writing"
+        rc = first.wait(60)
+    finally:
+        if first.poll() is None:
+            first.kill()
+    th.join(5)
+    assert rc == 0, first.stderr.read()
+    with h5py.File(out, "r") as f:           # a normal, valid file
+        g = f["runs/run001"]
+        assert g.attrs["complete"] == True  # noqa: E712
+        c = g["sample_counter"][()]
+        np.testing.assert_array_equal(c, np.arange(c.size, dtype=np.uint64))
+    rec = read_run(out)
+    assert rec.complete and rec.n_samples == c.size
+    assert not runlock.lock_path(out).exists()
+
+
+def test_writer_lock_against_another_process_and_a_stale_lock(tmp_path):
+    path = tmp_path / "w.h5"
+    fs = 10240.0
+    proc = spawn_writer(path, rate=fs, seconds=60)
+    reader = LineReader(proc)
+    try:
+        reader.wait_puts(6)
+        time.sleep(0.3)     # past the first chunk flush
+        specs = [ChannelSpec("force", "force", "N")]
+        for mode in ("w", "w-", "a"):
+            with pytest.raises(StreamError, match=f"being written by pid {proc.pid} on host"):
+                RunWriter(path, specs, sample_rate_hz=fs, mode=mode).start()
+        # a reader in this process is not blocked
+        assert read_run(path).n_samples > 0
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    n = check_consistent(path, fs)     # the refused writers did not touch it
+    assert n > 0
+    # The killed writer left its lock file: stale (the kernel released the lock).
+    assert runlock.lock_path(path).exists()
+    w = RunWriter(path, [ChannelSpec("force", "force", "N")], sample_rate_hz=fs, mode="w")
+    w.start()
+    info = json.loads(runlock.lock_path(path).read_text())
+    assert info["pid"] == os.getpid()
+    w.close(complete=True)
+    assert not runlock.lock_path(path).exists()
+
+
+def test_lock_is_counted_within_a_process(tmp_path):
+    p = tmp_path / "x.h5"
+    a = runlock.acquire(p)
+    b = runlock.acquire(p)
+    assert a is b and runlock.lock_path(p).exists()
+    a.release()
+    assert runlock.lock_path(p).exists()
+    b.release()
+    assert not runlock.lock_path(p).exists()
+    runlock.acquire(p).release()     # free again
