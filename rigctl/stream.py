@@ -118,6 +118,10 @@ RESERVE_ENV = "RIGCTL_DISK_RESERVE_BYTES"
 #: Free space the writer keeps to close the file cleanly when the disk fills [bytes].
 DEFAULT_RESERVE_BYTES = 1 << 20
 
+# Run files a RunWriter of this process is writing (the file lock is per process).
+_writing: set[str] = set()
+_writing_guard = threading.Lock()
+
 # h5py objects of files whose close failed: kept alive, because freeing them
 # makes HDF5 retry the failed writes (tracebacks from __dealloc__).
 _lost: list = []
@@ -383,11 +387,20 @@ class RunWriter:
         writer thread.  On failure nothing new is left on disk."""
         if self._started:
             raise RuntimeError("RunWriter already started")
+        key = os.path.realpath(self.path)
+        with _writing_guard:
+            if key in _writing:
+                raise StreamError(f"{self.path} is being written by another RunWriter of this "
+                                  f"process (pid {os.getpid()})")
+            _writing.add(key)
+        self._key = key
         try:
             self._run_lock = runlock.acquire(self.path)
         except runlock.RunLocked as exc:
+            self._unregister()
             raise StreamError(str(exc)) from None
         except OSError as exc:
+            self._unregister()
             raise StreamError(f"{self.path}: cannot create the lock file "
                               f"{runlock.lock_path(self.path).name} ({exc.strerror or exc})") from None
         try:
@@ -395,12 +408,17 @@ class RunWriter:
         except BaseException:
             self._run_lock.release()
             self._run_lock = None
+            self._unregister()
             raise
         self._started = True
         self._thread = threading.Thread(target=self._run, name=f"RunWriter[{self.path.name}]",
                                         daemon=True)
         self._thread.start()
         return self
+
+    def _unregister(self):
+        with _writing_guard:
+            _writing.discard(getattr(self, "_key", None))
 
     def _create(self):
         import h5py
@@ -573,6 +591,7 @@ class RunWriter:
         if self._run_lock is not None:
             self._run_lock.release()
             self._run_lock = None
+        self._unregister()
         s = StreamSummary(path=str(self.path), run=self.run, samples=self._rows_written,
                           blocks=self._n_blocks, status=status, errors=self.errors,
                           events=self._n_events, segments=self._n_segments,

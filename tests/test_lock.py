@@ -104,6 +104,19 @@ def test_writer_lock_against_another_process_and_a_stale_lock(tmp_path):
     assert not runlock.lock_path(path).exists()
 
 
+def test_two_writers_in_one_process_are_refused_too(tmp_path):
+    path = tmp_path / "two.h5"
+    specs = [ChannelSpec("force", "force", "N")]
+    a = RunWriter(path, specs, sample_rate_hz=1000.0).start()
+    with pytest.raises(StreamError, match="another RunWriter of this process"):
+        RunWriter(path, specs, sample_rate_hz=1000.0, mode="w").start()
+    a.close(complete=True)
+    b = RunWriter(path, specs, sample_rate_hz=1000.0, mode="w").start()   # free after close
+    b.close(complete=True)
+    with h5py.File(path, "r") as f:
+        assert f["runs/run001"].attrs["complete"] == True  # noqa: E712
+
+
 def test_lock_is_counted_within_a_process(tmp_path):
     p = tmp_path / "x.h5"
     a = runlock.acquire(p)
