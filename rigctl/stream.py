@@ -27,8 +27,8 @@ How the file survives a crash
   counter are there and consistent, and the run has no ``complete``
   attribute, so :func:`identify.runfile.read_run` reports it incomplete.
   (Such a file still carries HDF5's "open for writing" flag: open it with
-  ``h5py.File(path, "r", swmr=True)``, as every reader here does, or clear
-  the flag with ``h5clear -s`` before a plain open.)
+  ``h5py.File(path, "r", swmr=True)``, as every reader here does, or make it
+  a normal file with ``rigctl recover`` (or ``h5clear -s``) before a plain open.)
 * Closing reopens the file ``r+`` to write the end mark; a reader holding
   the file with a lock delays that by at most ``finish_timeout_s`` (then it
   is written without the lock).  ``rigctl monitor`` reads without a lock.
