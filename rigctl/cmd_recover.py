@@ -31,6 +31,7 @@ from __future__ import annotations
 import calendar
 import hashlib
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -78,6 +79,10 @@ class _Copier:
 
     def __init__(self):
         self.digests: dict[str, tuple[tuple, str]] = {}
+        # Every handle made stays open until the file is closed: HDF5 writes a
+        # dataset's cached chunks when its last handle goes, and a failure
+        # there would only be printed ("exception ignored"), never raised.
+        self.keep: list = []
 
     def dataset(self, src, dst_parent, name, rows=None, keep=None):
         n = src.shape[0] if src.shape else None
@@ -108,6 +113,7 @@ class _Copier:
                 block = src[a:b]
                 d[a:b] = block
                 h.update(np.ascontiguousarray(block).tobytes())
+        self.keep.append(d)
         _copy_attrs(src, d)
         self.digests[d.name] = (shape, h.hexdigest())
         return d
@@ -116,6 +122,7 @@ class _Copier:
         import h5py
 
         g = dst_parent.create_group(name)
+        self.keep.append(g)
         _copy_attrs(src, g)
         for k in src:
             obj = src.get(k)
@@ -237,6 +244,7 @@ def recover(path) -> str:
     from identify.runfile import FORMAT, attr_text
 
     from .runlock import RunLocked, acquire
+    from .stream import RESERVE_ENV, _env_int, _free_bytes, _lost, describe_write_error
 
     path = Path(path)
     if not path.is_file():
@@ -268,17 +276,50 @@ def recover(path) -> str:
                              f"{None if fmt is None else attr_text(fmt)!r}, expected {FORMAT!r})")
             if not isinstance(src.get("runs"), h5py.Group):
                 raise _usage(f"{path}: not a run file (no group /runs)")
+            # The copy is at most about as big as the original (no check with a
+            # zero reserve, as for the writer).
+            free = _free_bytes(path.parent) if _env_int(RESERVE_ENV, 1) > 0 else None
+            need = os.stat(path).st_size + (256 << 10)
+            if free is not None and free < need:
+                raise _usage(f"{path}: not enough free space to recover it ({free} bytes free, "
+                             f"about {need} needed for the copy); the original is unchanged")
             copier = _Copier()
             try:
-                with h5py.File(tmp, "w") as dst:
-                    notes = _recover_into(src, dst, mtime, copier)
+                dst = h5py.File(tmp, "w")
             except OSError as exc:
-                from .stream import describe_write_error
                 raise _usage(f"{tmp}: cannot write the recovered copy "
                              f"({describe_write_error(exc)})") from None
+            # HDF5 reports some write failures only when a handle is freed (an
+            # "exception ignored" traceback): catch those as failures too.
+            ignored = []
+            old_hook = sys.unraisablehook
+            sys.unraisablehook = lambda u: ignored.append(u.exc_value)
+            try:
+                notes = _recover_into(src, dst, mtime, copier)
+                dst.close()
+                if ignored:
+                    raise ignored[0]
             except Exception as exc:
+                reason = describe_write_error(exc)
+                write_failed = (isinstance(exc, OSError) or "write failed" in str(exc)
+                                or "No space" in str(exc))
+                try:
+                    dst.close()
+                    closed = True
+                except Exception:
+                    closed = False
+                if write_failed or not closed:
+                    # A failed HDF5 write can leave the library unable to shut down
+                    # (see rigctl.stream): keep every handle (the traceback holds
+                    # them) and have rigctl leave with os._exit.
+                    _lost.append((dst, exc, copier.keep))
+                if write_failed:
+                    raise _usage(f"{path}: cannot write the recovered copy ({reason}); "
+                                 "the original is unchanged") from None
                 raise _usage(f"{path}: cannot read it to recover it "
-                             f"({type(exc).__name__}: {str(exc).splitlines()[0][:160]})") from None
+                             f"({type(exc).__name__}: {reason})") from None
+            finally:
+                sys.unraisablehook = old_hook
         try:
             _verify(tmp, copier)
         except Exception as exc:

@@ -216,3 +216,35 @@ def test_overwrite_on_a_full_disk_keeps_the_old_file(tmp_path):
     before = (tmp_path / "saved" / "before").read_text().split()[0]
     assert hashlib.sha1(files["RUN.h5"].read_bytes()).hexdigest() == before
     assert listing == ["RUN.h5"]
+
+
+@needs_tmpfs
+@pytest.mark.parametrize("env,text", [({}, "not enough free space to recover it"),
+                                      ({RESERVE_ENV: "0"}, "no space left on device")])
+def test_recover_on_a_full_disk_exit_2_original_unchanged(tmp_path, env, text):
+    # A crash-left run fills most of a small disk; its copy cannot be written.
+    src = tmp_path / "crashed.h5"
+    proc = subprocess.Popen([sys.executable, str(Path(__file__).parent / "test_stream_kill.py"),
+                             str(src), "--seconds", "60", "--rate", "10240"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        for line in proc.stdout:
+            if line.startswith("put ") and int(line.split()[1]) >= 40960:
+                break
+        time.sleep(0.6)            # past a flush
+        proc.kill()
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    size = src.stat().st_size
+    digest = hashlib.sha1(src.read_bytes()).hexdigest()
+    prepare = f'cp "{src}" "$MNT/RUN.h5"'
+    r, files, listing = _in_tmpfs(tmp_path, f"{(size // 4096 + 4) * 4}k",
+                                  ["sh", "-c", f'"{RIGCTL}" recover "$MNT/RUN.h5"'],
+                                  prepare=prepare, env=env)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    line = _one_line(r.stderr)
+    assert text in line and "the original is unchanged" in line
+    assert hashlib.sha1(files["RUN.h5"].read_bytes()).hexdigest() == digest
+    assert listing == ["RUN.h5"]
