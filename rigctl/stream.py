@@ -883,9 +883,17 @@ class RunWriter:
         self._last_flush = now
         if self.fsync_interval_s is not None and (force_fsync or now - self._last_fsync >= self.fsync_interval_s):
             try:
-                os.fsync(self._file.id.get_vfd_handle())
-            except (OSError, TypeError, ValueError):
-                pass
+                handle = self._file.id.get_vfd_handle()
+            except (TypeError, ValueError):   # a driver without a file descriptor
+                handle = None
+            if handle is not None:
+                try:
+                    os.fsync(handle)
+                except OSError as exc:
+                    # ENOSPC or EIO from fsync: the kernel could not write pages
+                    # back and may have dropped them; the file is not what we wrote.
+                    if exc.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):
+                        raise
             self._last_fsync = now
 
     def _end_event(self, complete):
