@@ -127,3 +127,23 @@ def test_lock_is_counted_within_a_process(tmp_path):
     b.release()
     assert not runlock.lock_path(p).exists()
     runlock.acquire(p).release()     # free again
+
+
+def test_two_runs_started_together_one_writes_the_other_exits_2(tmp_path):
+    out = tmp_path / "RUN.h5"
+    # real-time pacing: the winner holds the file for seconds, longer than the
+    # two start-ups can differ
+    cmd = [RIGCTL, "run", "stepped-sine", "--sim", "--out", str(out), "--overwrite",
+           "--frequencies", "30", "--levels", "8", "--dwell", "2", "--settle", "0.1",
+           "--rest", "0.1"]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    res = [(p.wait(120), p.stdout.read(), p.stderr.read()) for p in procs]
+    codes = sorted(rc for rc, _, _ in res)
+    assert codes == [0, 2], res
+    loser = next(r for r in res if r[0] == 2)
+    winner = procs[[r[0] for r in res].index(0)]
+    assert f"being written by pid {winner.pid}" in loser[2] and len(loser[2].splitlines()) == 1
+    rec = read_run(out)
+    assert rec.complete and rec.n_samples > 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["RUN.h5"]
