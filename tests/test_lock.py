@@ -24,7 +24,8 @@ from test_stream_kill import LineReader, check_consistent, spawn_writer  # noqa:
 
 BIN = Path(sys.executable).parent
 RIGCTL = str(BIN / "rigctl")
-PLAN = ["--frequencies", "30", "--levels", "8", "--dwell", "3", "--settle", "0.2", "--rest", "0.2"]
+# long enough to outlast the second runs' start-ups on a loaded machine; ended by Ctrl-C
+PLAN = ["--frequencies", "30", "--levels", "8", "--dwell", "60", "--settle", "0.2", "--rest", "0.2"]
 
 
 def _rigctl(*args, timeout=60):
@@ -57,19 +58,24 @@ def test_second_run_on_the_same_out_exits_2_naming_the_first(tmp_path):
             assert info.returncode == 0, info.stderr
             assert json.loads(info.stdout)["state"] == "open-or-crashed"
         assert first.poll() is None, "the first run should still be writing"
+        first.send_signal(signal.SIGINT)     # ramp down, close the file
         rc = first.wait(60)
     finally:
         if first.poll() is None:
             first.kill()
     th.join(5)
-    assert rc == 0, first.stderr.read()
-    with h5py.File(out, "r") as f:           # a normal, valid file
+    assert rc == 130, first.stderr.read()
+    with h5py.File(out, "r") as f:           # a normal, valid, closed file
         g = f["runs/run001"]
-        assert g.attrs["complete"] == True  # noqa: E712
+        assert g.attrs["complete"] == False  # noqa: E712  (interrupted)
         c = g["sample_counter"][()]
         np.testing.assert_array_equal(c, np.arange(c.size, dtype=np.uint64))
+        assert g.attrs["n_samples"] == c.size
+        kinds = [e["kind"] for e in g["events"][()]]
+        assert kinds[0] == b"start" and kinds[-1] == b"end" and b"interrupt" in kinds
+        assert np.ptp(g["channels/force"][()]) > 5
     rec = read_run(out)
-    assert rec.complete and rec.n_samples == c.size
+    assert rec.n_samples == c.size
     assert not runlock.lock_path(out).exists()
 
 
