@@ -140,7 +140,7 @@ def test_two_runs_started_together_one_writes_the_other_exits_2(tmp_path):
     # real-time pacing: the winner holds the file for seconds, longer than the
     # two start-ups can differ
     cmd = [RIGCTL, "run", "stepped-sine", "--sim", "--out", str(out), "--overwrite",
-           "--frequencies", "30", "--levels", "8", "--dwell", "2", "--settle", "0.1",
+           "--frequencies", "30", "--levels", "8", "--dwell", "4", "--settle", "0.1",
            "--rest", "0.1"]
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for _ in range(2)]
