@@ -258,6 +258,8 @@ def recover(path) -> str:
         raise _usage(f"{path}: cannot take the run file's lock ({exc.strerror or exc})") from None
     tmp = path.with_name(f".{path.name}.recover-{os.getpid()}")
     try:
+        from .runlock import remove_left_overs
+        remove_left_overs(path)
         pending = _plain_state(path)
         if pending == []:
             return f"{path}: nothing to recover (it opens normally and every run has its end mark)"

@@ -87,6 +87,9 @@ def run(args) -> int:
     except OSError as exc:
         raise _usage(f"{out}: cannot create the lock file {lock_path(out).name} "
                      f"({exc.strerror or exc})") from None
+    if lock.unsupported:
+        print(f"# {out.parent}: the file system does not support locks; nothing stops a second "
+              f"run on {out.name}", flush=True)
     try:
         if out.exists() and not args.overwrite:
             raise _usage(f"{out} exists; choose another --out or give --overwrite")

@@ -21,6 +21,7 @@ takes the same lock again without conflict.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
 import os
@@ -29,7 +30,7 @@ import threading
 import time
 from pathlib import Path
 
-__all__ = ["RunLocked", "RunLock", "lock_path", "holder_of", "acquire"]
+__all__ = ["RunLocked", "RunLock", "lock_path", "holder_of", "acquire", "remove_left_overs"]
 
 
 class RunLocked(RuntimeError):
@@ -69,6 +70,8 @@ class RunLock:
         self.file = lock_path(path)
         self._fd = None
         self._count = 0
+        #: the file system refuses locks (some network file systems): not enforced
+        self.unsupported = False
 
     def _take(self):
         # The holder unlinks the sidecar when it releases; a descriptor opened on the
@@ -81,6 +84,13 @@ class RunLock:
                 os.close(fd)
                 raise RunLocked(f"{self.path} is being written by {holder_of(self.path)}; "
                                 f"wait for that run to end or choose another --out") from None
+            except OSError as exc:
+                if exc.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
+                    os.close(fd)
+                    raise
+                # No locks on this file system: run unprotected rather than not at all.
+                self.unsupported = True
+                break
             try:
                 same = os.fstat(fd).st_ino == os.stat(self.file).st_ino
             except FileNotFoundError:
@@ -133,3 +143,18 @@ def acquire(path) -> RunLock:
         lock._count += 1
         return lock
 
+
+
+def remove_left_overs(path) -> None:
+    """Remove temporary files of run file ``path`` (``.RUN.h5.new-PID`` of an
+    overwrite, ``.RUN.h5.recover-PID`` of a recovery) that a killed process
+    left.  Call it holding the lock: nobody else can be writing them then."""
+    import glob
+
+    p = Path(path)
+    for stale in p.parent.glob(f".{glob.escape(p.name)}.*-[0-9]*"):
+        if stale.name.startswith((f".{p.name}.new-", f".{p.name}.recover-")):
+            try:
+                stale.unlink()
+            except OSError:
+                pass

@@ -428,6 +428,7 @@ class RunWriter:
         problem = free_space_problem(self.path, self.reserve_bytes)
         if problem:
             raise StreamError(problem)
+        runlock.remove_left_overs(self.path)
         # --overwrite: the old file stays until the new run is created and flushed.
         if self._mode == "w":
             target = self.path.with_name(f".{self.path.name}.new-{os.getpid()}")

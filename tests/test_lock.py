@@ -153,3 +153,15 @@ def test_two_runs_started_together_one_writes_the_other_exits_2(tmp_path):
     rec = read_run(out)
     assert rec.complete and rec.n_samples > 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["RUN.h5"]
+
+
+def test_left_over_temporary_files_of_a_killed_start_are_removed(tmp_path):
+    path = tmp_path / "RUN.h5"
+    stale = [tmp_path / ".RUN.h5.new-99999", tmp_path / ".RUN.h5.recover-12345"]
+    other = tmp_path / ".RUN.h5.notes"
+    for p in stale + [other]:
+        p.write_bytes(b"x" * 100)
+    w = RunWriter(path, [ChannelSpec("force", "force", "N")], sample_rate_hz=1000.0, mode="w")
+    w.start()
+    w.close(complete=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".RUN.h5.notes", "RUN.h5"]
