@@ -4,7 +4,6 @@ segment and event, marked incomplete."""
 
 import hashlib
 import os
-import shutil
 import signal
 import subprocess
 import sys
