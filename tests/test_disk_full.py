@@ -118,10 +118,14 @@ def test_writer_stops_at_the_first_write_error(tmp_path):
 
 # ---------------------------------------------------------------- a real small file system
 
+# A private mount namespace; without root, inside a user namespace of our own.
+UNSHARE = ["unshare", "-m"] if hasattr(os, "geteuid") and os.geteuid() == 0 else ["unshare", "-r", "-m"]
+
+
 def _can_mount():
     if shutil.which("unshare") is None or not sys.platform.startswith("linux"):
         return "no unshare(1)"
-    r = subprocess.run(["unshare", "-m", "sh", "-c",
+    r = subprocess.run([*UNSHARE, "sh", "-c",
                         "d=$(mktemp -d) && mount -t tmpfs -o size=64k tmpfs $d && umount $d"],
                        capture_output=True, text=True)
     return None if r.returncode == 0 else f"cannot mount a tmpfs here: {r.stderr.strip()[:100]}"
@@ -144,7 +148,7 @@ def _in_tmpfs(tmp_path, size, command, *, env=None, prepare="", keep=("RUN.h5",)
               'for f in ' + " ".join(keep) + '; do [ -e "$MNT/$f" ] && cp "$MNT/$f" "$SAVED/$f"; done\n'
               'exit $rc\n')
     e = dict(os.environ, PYTHONUNBUFFERED="1", MNT=str(mnt), SAVED=str(saved), **(env or {}))
-    r = subprocess.run(["unshare", "-m", "sh", "-c", script, "sh", *command], capture_output=True,
+    r = subprocess.run([*UNSHARE, "sh", "-c", script, "sh", *command], capture_output=True,
                        text=True, env=e, timeout=120)
     assert r.returncode != 99, r.stderr
     listing = sorted(set((saved / "listing").read_text().split()) - {".", ".."})
