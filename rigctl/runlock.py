@@ -38,7 +38,8 @@ class RunLocked(RuntimeError):
 
 
 def lock_path(path) -> Path:
-    p = Path(path)
+    """``RUN.h5.lock`` next to the real file (two links to one file share it)."""
+    p = Path(os.path.realpath(os.fspath(path)))
     return p.with_name(p.name + ".lock")
 
 

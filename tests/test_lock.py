@@ -165,3 +165,19 @@ def test_left_over_temporary_files_of_a_killed_start_are_removed(tmp_path):
     w.start()
     w.close(complete=True)
     assert sorted(p.name for p in tmp_path.iterdir()) == [".RUN.h5.notes", "RUN.h5"]
+
+
+def test_two_names_of_one_file_share_the_lock(tmp_path):
+    real = tmp_path / "data" / "RUN.h5"
+    real.parent.mkdir()
+    (tmp_path / "link").symlink_to(real.parent)
+    specs = [ChannelSpec("force", "force", "N")]
+    proc = spawn_writer(real, seconds=60)
+    reader = LineReader(proc)
+    try:
+        reader.wait_puts(2)
+        with pytest.raises(StreamError, match=f"pid {proc.pid}"):
+            RunWriter(tmp_path / "link" / "RUN.h5", specs, sample_rate_hz=1000.0, mode="w").start()
+    finally:
+        proc.kill()
+        proc.wait(10)
