@@ -79,7 +79,7 @@ def run(args) -> int:
     # The write lock first, before the file or the instruments are touched: a run
     # being written is never replaced, --overwrite or not (the RunWriter takes it again).
     from .runlock import RunLocked, acquire, lock_path
-    from .stream import free_space_problem
+    from .stream import StreamError, free_space_problem
     try:
         lock = acquire(out)
     except RunLocked as exc:
@@ -93,7 +93,10 @@ def run(args) -> int:
     try:
         if out.exists() and not args.overwrite:
             raise _usage(f"{out} exists; choose another --out or give --overwrite")
-        problem = free_space_problem(out)
+        try:
+            problem = free_space_problem(out)
+        except StreamError as exc:
+            raise _usage(str(exc)) from None
         if problem:
             raise _usage(problem)
         rig = connect(args, plan)

@@ -140,7 +140,7 @@ def _env_int(name, default):
     try:
         return int(float(text))
     except ValueError:
-        raise ValueError(f"environment variable {name}={text!r}: expected a number of bytes") from None
+        raise StreamError(f"environment variable {name}={text!r}: expected a number of bytes") from None
 
 
 def _free_bytes(folder) -> int | None:
