@@ -228,6 +228,11 @@ def write_run(path, rec: Recording, run_name="run001", *, plan=None, instruments
 
 
 # ---------------------------------------------------------------- reading
+#
+# A run file comes from a writer that may have crashed, from another tool or
+# from a damaged disk, so every member is checked for what it must be before
+# it is used, and a failure of h5py or numpy on damaged bytes is turned into
+# one line naming the member (``_Reading``).
 
 def attr_text(value):
     """An HDF5 attribute as text, whatever byte form h5py returns it in."""
@@ -246,43 +251,318 @@ def _attr_value(value):
     return value
 
 
-def _open(path):
+class _Reading:
+    """Context that names the member being read: any unexpected exception
+    inside (h5py on a corrupt chunk, numpy on a strange type) becomes a
+    RecordingError naming the file and that member."""
+
+    def __init__(self, path, member="/"):
+        self.path = Path(path)
+        self.member = member
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, et, ev, tb):
+        if et is None or issubclass(et, RecordingError) or not issubclass(et, Exception):
+            return False
+        reason = " ".join(f"{type(ev).__name__}: {ev}".split())
+        raise RecordingError(self.path, f"cannot read member '{self.member}' ({reason}); "
+                                        f"the file is damaged") from None
+
+
+def _describe_value(value) -> str:
+    if isinstance(value, (str, bytes)):
+        return f"the text {attr_text(value)!r}"
+    arr = np.asarray(value)
+    if arr.ndim and arr.size != 1:
+        return f"an array of shape {arr.shape}"
+    return repr(arr.reshape(()).item() if arr.dtype.kind != "V" else arr)
+
+
+def _number_attr(attrs, key, path, where, *, integer=False):
+    """A numeric attribute (None if absent); refuses text, arrays and bools."""
+    if key not in attrs:
+        return None
+    value = attrs[key]
+    arr = np.asarray(value) if not isinstance(value, (str, bytes)) else None
+    expected = "an integer" if integer else "a number"
+    if arr is None or arr.size != 1 or arr.dtype.kind not in "iuf":
+        raise RecordingError(path, f"{where} attribute {key!r} is {_describe_value(value)}, "
+                                   f"expected {expected}")
+    v = arr.reshape(()).item()
+    if integer:
+        if isinstance(v, float) and not (math.isfinite(v) and v == int(v)):
+            raise RecordingError(path, f"{where} attribute {key!r} is {v!r}, expected an integer")
+        return int(v)
+    return float(v)
+
+
+def _bool_attr(attrs, key, path, where):
+    if key not in attrs:
+        return None
+    value = attrs[key]
+    arr = np.asarray(value) if not isinstance(value, (str, bytes)) else None
+    if arr is not None and arr.size == 1 and arr.dtype.kind in "biu" and arr.reshape(()).item() in (0, 1):
+        return bool(arr.reshape(()).item())
+    raise RecordingError(path, f"{where} attribute {key!r} is {_describe_value(value)}, "
+                               f"expected true or false")
+
+
+def _kind_of(obj) -> str:
+    import h5py
+    if isinstance(obj, h5py.Group):
+        return "group"
+    if isinstance(obj, h5py.Dataset):
+        return "dataset"
+    return type(obj).__name__
+
+
+def get_member(parent, name, path, member, want):
+    """``parent[name]`` checked to be a ``want`` ("group" or "dataset");
+    None if absent.  A link to nothing is an error, not an absence."""
+    import h5py
+
+    link = parent.get(name, getlink=True)
+    if link is None:
+        return None
+    try:
+        obj = parent.get(name)
+    except (KeyError, OSError, RuntimeError):
+        obj = None
+    if obj is None:
+        target = getattr(link, "path", None)
+        if isinstance(link, h5py.ExternalLink):
+            target = f"{link.filename}:{link.path}"
+        raise RecordingError(path, f"member '{member}' is a link to '{target}', which does not exist")
+    if _kind_of(obj) != want:
+        raise RecordingError(path, f"member '{member}' is a {_kind_of(obj)}, expected a {want}")
+    return obj
+
+
+def check_samples(d, path, member, *, what="samples", kinds="iuf"):
+    """A channel or counter must be a 1-D array of real numbers."""
+    if d.ndim != 1:
+        shape = "a scalar" if d.ndim == 0 else f"a {d.ndim}-D array of shape {d.shape}"
+        raise RecordingError(path, f"member '{member}' is {shape}, expected a 1-D array of {what}")
+    kind = d.dtype.kind
+    if kind == "c":
+        raise RecordingError(path, f"member '{member}' holds complex values ({d.dtype}), expected "
+                                   f"real {what} (the imaginary part would be lost)")
+    if kind not in kinds:
+        name = "compound" if d.dtype.names else str(d.dtype)
+        expected = "integers" if kinds == "iu" else "real numbers"
+        raise RecordingError(path, f"member '{member}' holds {name} values, expected {what} as {expected}")
+
+
+def open_run_file(path, *, retry_s=0.0):
+    """The run file opened as a SWMR reader; RecordingError if it is not
+    readable HDF5.  ``retry_s``: how long to wait for a writer that holds
+    the file locked for a moment (while it writes its end mark)."""
+    import time
+
     import h5py
 
     path = Path(path)
-    if not h5py.is_hdf5(str(path)):
+    if not path.exists():
+        raise RecordingError(path, "file not found")
+    if path.is_dir():
+        raise RecordingError(path, "is a directory, not a run file")
+    try:
+        signature = h5py.is_hdf5(str(path))
+    except OSError as exc:
+        raise RecordingError(path, f"cannot read the file ({exc.strerror or exc})") from None
+    if not signature:
         with open(path, "rb") as fh:
             head = fh.read(16)
         raise RecordingError(path, f"not an HDF5 file (no HDF5 signature; it starts {head!r})")
-    try:
-        # swmr=True lets a run being written be read; it is harmless on a closed file.
-        return h5py.File(path, "r", swmr=True)
-    except OSError as exc:
-        raise RecordingError(path, f"cannot open the HDF5 file ({exc}); if a writer crashed "
-                                   f"outside SWMR mode, 'h5clear -s' may recover it") from None
+    deadline = time.monotonic() + retry_s
+    while True:
+        try:
+            # swmr=True lets a run being written be read; it is harmless on a closed file.
+            return h5py.File(path, "r", swmr=True)
+        except (OSError, RuntimeError) as exc:
+            text = " ".join(str(exc).split())
+            if "lock" in text.lower() and time.monotonic() < deadline:
+                time.sleep(0.05)
+                continue
+            raise RecordingError(path, f"cannot open the HDF5 file ({text}); the file is "
+                                       f"truncated or damaged") from None
 
 
-def _runs_group(f, path):
+_open = open_run_file
+
+
+def runs_group(f, path):
+    """``/runs`` after checking the root attributes say this is a run file."""
     fmt = f.attrs.get("format")
     if fmt is None:
         raise RecordingError(path, f"missing root attribute 'format' (expected {FORMAT!r}): "
                                    f"not a finrig run file")
     if attr_text(fmt) != FORMAT:
         raise RecordingError(path, f"root attribute 'format' is {attr_text(fmt)!r}, expected {FORMAT!r}")
-    version = f.attrs.get("format_version")
+    version = _number_attr(f.attrs, "format_version", path, "root", integer=True)
     if version is None:
         raise RecordingError(path, "missing root attribute 'format_version'")
-    if int(version) > FORMAT_VERSION:
-        raise RecordingError(path, f"format_version {int(version)} is newer than this reader "
+    if version > FORMAT_VERSION:
+        raise RecordingError(path, f"format_version {version} is newer than this reader "
                                    f"({FORMAT_VERSION})")
-    if "runs" not in f:
+    if version < 1:
+        raise RecordingError(path, f"root attribute 'format_version' is {version}, expected 1 to "
+                                   f"{FORMAT_VERSION}")
+    runs = get_member(f, "runs", path, "/runs", "group")
+    if runs is None:
         raise RecordingError(path, "missing group '/runs'")
-    return f["runs"]
+    return runs
+
+
+_runs_group = runs_group
+
+
+def choose_run(f, path, run=None, *, hint="choose one"):
+    """(run group, run name, all names) of the run asked for, or of the only one."""
+    runs = runs_group(f, path)
+    names = sorted(runs)
+    if not names:
+        raise RecordingError(path, "no runs under '/runs'")
+    if run is None:
+        if len(names) > 1:
+            raise RecordingError(path, f"holds {len(names)} runs, {hint}: {', '.join(names)}")
+        run = names[0]
+    if run not in names:
+        raise RecordingError(path, f"no run {run!r}; runs: {', '.join(names)}")
+    g = get_member(runs, run, path, f"/runs/{run}", "group")
+    return g, run, names
 
 
 def list_runs(path) -> list[str]:
-    with _open(path) as f:
-        return sorted(_runs_group(f, path))
+    with _open(path) as f, _Reading(path):
+        return sorted(runs_group(f, path))
+
+
+@dataclass
+class RunHeader:
+    """The run group's attributes a reader relies on, checked."""
+
+    sample_rate_hz: float
+    complete: bool
+    n_samples: int | None          # None: no end mark
+    arm_length_m: float | None     # None: unknown
+
+
+def run_header(g, path, where) -> RunHeader:
+    from .limits import ARM_LENGTH_M, SAMPLE_RATE_HZ, in_range
+
+    rate = _number_attr(g.attrs, "sample_rate_hz", path, where)
+    if rate is None:
+        raise RecordingError(path, f"{where} lacks attribute 'sample_rate_hz'")
+    if not in_range(rate, SAMPLE_RATE_HZ):
+        raise RecordingError(path, f"{where} attribute 'sample_rate_hz' is {rate!r}, expected a "
+                                   f"finite rate > 0 Hz (up to {SAMPLE_RATE_HZ[1]:g})")
+    n = _number_attr(g.attrs, "n_samples", path, where, integer=True)
+    if n is not None and n < 0:
+        raise RecordingError(path, f"{where} attribute 'n_samples' is {n}, expected a count >= 0")
+    complete = _bool_attr(g.attrs, "complete", path, where)
+    arm = _number_attr(g.attrs, "arm_length_m", path, where)
+    if arm is not None and math.isnan(arm):
+        arm = None  # unknown
+    if arm is not None and not in_range(arm, ARM_LENGTH_M):
+        raise RecordingError(path, f"{where} attribute 'arm_length_m' is {arm!r}, expected a length "
+                                   f"between {ARM_LENGTH_M[0]:g} and {ARM_LENGTH_M[1]:g} m (NaN if unknown)")
+    return RunHeader(sample_rate_hz=rate, complete=bool(complete), n_samples=n, arm_length_m=arm)
+
+
+def _table(g, name, path, where, dtype):
+    """A compound table (segments, events) checked for every field readers use."""
+    member = f"{where}/{name}"
+    d = get_member(g, name, path, member, "dataset")
+    if d is None:
+        return None
+    if d.ndim != 1 or d.dtype.names is None:
+        shape = "a scalar" if d.ndim == 0 else f"of shape {d.shape}"
+        if d.dtype.names is None:
+            raise RecordingError(path, f"member '{member}' holds {d.dtype} values, expected a table "
+                                       f"with fields {', '.join(dtype.names)}")
+        raise RecordingError(path, f"member '{member}' is {shape}, expected a 1-D table")
+    missing = [n for n in dtype.names if n not in d.dtype.names]
+    if missing:
+        raise RecordingError(path, f"member '{member}' lacks field(s) {', '.join(missing)} "
+                                   f"(expected {', '.join(dtype.names)})")
+    for n in dtype.names:
+        want, have = dtype[n].kind, d.dtype[n].kind
+        if (want == "S") != (have in "SUO") or (want != "S" and have not in "iuf"):
+            raise RecordingError(path, f"member '{member}' field {n!r} holds {d.dtype[n]} values, "
+                                       f"expected {'text' if want == 'S' else 'numbers'}")
+    return d[()]
+
+
+def _int_cell(value, path, member, field, row):
+    v = float(value) if np.asarray(value).dtype.kind == "f" else int(value)
+    if isinstance(v, float):
+        if not (math.isfinite(v) and v == round(v) and abs(v) < 2 ** 62):
+            raise RecordingError(path, f"member '{member}' row {row}: field {field!r} is {v!r}, "
+                                       f"expected an integer")
+        v = int(v)
+    return v
+
+
+def segment_rows(g, path, where) -> list[dict]:
+    """The segments table as dicts of Python values; [] if there is none."""
+    from .limits import MAX_SEGMENT_INDEX
+
+    rows = _table(g, "segments", path, where, SEGMENT_DTYPE)
+    member = f"{where}/segments"
+    out = []
+    for k, row in enumerate([] if rows is None else rows):
+        s = {n: _int_cell(row[n], path, member, n, k) for n in ("index", "first_sample", "last_sample")}
+        if not -1 <= s["index"] <= MAX_SEGMENT_INDEX:
+            raise RecordingError(path, f"member '{member}' row {k}: index {s['index']} is outside "
+                                       f"-1..{MAX_SEGMENT_INDEX}")
+        if s["first_sample"] < 0:
+            raise RecordingError(path, f"member '{member}' row {k}: first_sample {s['first_sample']} "
+                                       f"is negative")
+        for n in ("frequency_hz", "target_level", "achieved_level"):
+            s[n] = float(row[n])
+        s["kind"] = attr_text(row["kind"])
+        s["level_units"] = attr_text(row["level_units"])
+        out.append(s)
+    return out
+
+
+def event_rows(g, path, where) -> list[dict]:
+    rows = _table(g, "events", path, where, EVENT_DTYPE)
+    member = f"{where}/events"
+    return [{"time_s": float(row["time_s"]), "sample": _int_cell(row["sample"], path, member, "sample", k),
+             "kind": attr_text(row["kind"]), "message": attr_text(row["message"])}
+            for k, row in enumerate([] if rows is None else rows)]
+
+
+def channel_datasets(g, path, where) -> dict:
+    """name -> dataset of every channel under ``<where>/channels``, each
+    checked to be a 1-D array of real numbers (subgroups are skipped)."""
+    ch = get_member(g, "channels", path, f"{where}/channels", "group")
+    if ch is None:
+        raise RecordingError(path, f"missing group '{where}/channels'")
+    out = {}
+    for name in ch:
+        member = f"{where}/channels/{name}"
+        link = ch.get(name, getlink=True)
+        obj = ch.get(name)
+        if obj is None:
+            get_member(ch, name, path, member, "dataset")  # raises: a link to nothing
+        if _kind_of(obj) != "dataset":
+            continue  # a group is not a channel: room for later extensions
+        del link
+        check_samples(obj, path, member)
+        out[name] = obj
+    return out
+
+
+def counter_dataset(g, path, where):
+    d = get_member(g, "sample_counter", path, f"{where}/sample_counter", "dataset")
+    if d is not None:
+        check_samples(d, path, f"{where}/sample_counter", what="sample counts", kinds="iu")
+    return d
 
 
 def _json_attr(attrs, key):
@@ -297,35 +577,16 @@ def _json_attr(attrs, key):
 
 def read_run(path, run=None) -> Recording:
     """One run of a run file as a Recording in SI."""
-    import h5py
-
     path = Path(path)
-    with _open(path) as f:
-        runs = _runs_group(f, path)
-        names = sorted(runs)
-        if not names:
-            raise RecordingError(path, "no runs under '/runs'")
-        if run is None:
-            if len(names) > 1:
-                raise RecordingError(path, f"holds {len(names)} runs, choose one: {', '.join(names)}")
-            run = names[0]
-        if run not in runs:
-            raise RecordingError(path, f"no run {run!r}; runs: {', '.join(names)}")
-        g = runs[run]
+    with _open(path) as f, _Reading(path) as reading:
+        g, run, names = choose_run(f, path, run)
         where = f"/runs/{run}"
-        if "sample_rate_hz" not in g.attrs:
-            raise RecordingError(path, f"{where} lacks attribute 'sample_rate_hz'")
-        rate = float(g.attrs["sample_rate_hz"])
-        if not rate > 0:
-            raise RecordingError(path, f"{where} attribute 'sample_rate_hz' is {rate!r}, must be > 0")
-        if "channels" not in g or not isinstance(g["channels"], h5py.Group):
-            raise RecordingError(path, f"missing group '{where}/channels'")
-        complete = bool(g.attrs.get("complete", False))
+        reading.member = where
+        head = run_header(g, path, where)
+        rate, complete = head.sample_rate_hz, head.complete
 
         candidates, ignored = {}, []
-        for dname, d in g["channels"].items():
-            if not isinstance(d, h5py.Dataset):
-                continue
+        for dname, d in channel_datasets(g, path, where).items():
             for key in ("quantity", "units"):
                 if key not in d.attrs:
                     raise RecordingError(path, f"channel '{where}/channels/{dname}' lacks attribute {key!r}")
@@ -352,12 +613,12 @@ def read_run(path, run=None) -> Recording:
             raise RecordingError(path, f"'{where}/channels' holds no force, moment or motion channel")
 
         lengths = {dname: d.shape[0] for dname, d, _ in chosen.values()}
-        counter = g.get("sample_counter")
+        counter = counter_dataset(g, path, where)
         if counter is not None:
             lengths["sample_counter"] = counter.shape[0]
         n = min(lengths.values())
-        if "n_samples" in g.attrs:
-            declared = int(g.attrs["n_samples"])
+        if head.n_samples is not None:
+            declared = head.n_samples
             if complete and n < declared:
                 short = ", ".join(f"{k} ({v})" for k, v in lengths.items() if v < declared)
                 raise RecordingError(path, f"{where} says n_samples={declared} but {short} hold fewer")
@@ -365,6 +626,7 @@ def read_run(path, run=None) -> Recording:
         metadata = {"run": run}
         start = 0.0
         if counter is not None and n:
+            reading.member = f"{where}/sample_counter"
             c = counter[:n].astype(np.int64)
             breaks = np.flatnonzero(np.diff(c) != 1)
             if breaks.size:
@@ -381,34 +643,32 @@ def read_run(path, run=None) -> Recording:
 
         channels, calibration = {}, {}
         for q, (dname, d, conv) in chosen.items():
+            reading.member = f"{where}/channels/{dname}"
             x = np.asarray(d[:n], dtype=np.float64)
             channels[q] = x * conv.factor if conv.factor != 1.0 else x
             cal = {k: _attr_value(v) for k, v in d.attrs.items()}
             cal["channel"] = dname
             calibration[q] = cal
 
+        reading.member = f"{where}/segments"
         segments = []
-        if "segments" in g:
-            for row in g["segments"][()]:
-                first, last = int(row["first_sample"]), int(row["last_sample"])
-                if first >= n:
-                    continue  # began after the last sample kept
-                if last < first or last >= n:
-                    if complete and last >= n:
-                        raise RecordingError(path, f"{where}/segments: segment {int(row['index'])} "
-                                                   f"ends at sample {last}, past the last ({n - 1})")
-                    last = n - 1  # open when the run stopped
-                segments.append(Segment(
-                    index=int(row["index"]), kind=attr_text(row["kind"]), first=first, last=last,
-                    frequency_hz=float(row["frequency_hz"]), target_level=float(row["target_level"]),
-                    achieved_level=float(row["achieved_level"]),
-                    level_units=attr_text(row["level_units"])))
-        events = []
-        if "events" in g:
-            for row in g["events"][()]:
-                events.append({"time_s": float(row["time_s"]), "sample": int(row["sample"]),
-                               "kind": attr_text(row["kind"]), "message": attr_text(row["message"])})
+        for row in segment_rows(g, path, where):
+            first, last = row["first_sample"], row["last_sample"]
+            if first >= n:
+                continue  # began after the last sample kept
+            if last < first or last >= n:
+                if complete and last >= n:
+                    raise RecordingError(path, f"{where}/segments: segment {row['index']} "
+                                               f"ends at sample {last}, past the last ({n - 1})")
+                last = n - 1  # open when the run stopped
+            segments.append(Segment(
+                index=row["index"], kind=row["kind"], first=first, last=last,
+                frequency_hz=row["frequency_hz"], target_level=row["target_level"],
+                achieved_level=row["achieved_level"], level_units=row["level_units"]))
+        reading.member = f"{where}/events"
+        events = event_rows(g, path, where)
 
+        reading.member = where
         for key in ("start_time", "software_version", "operator", "host"):
             if key in g.attrs:
                 metadata[key] = attr_text(g.attrs[key])
@@ -418,7 +678,7 @@ def read_run(path, run=None) -> Recording:
                 metadata[key] = value
         if ignored:
             metadata["ignored_channels"] = sorted(ignored)
-        arm = float(g.attrs.get("arm_length_m", math.nan))
+        arm = math.nan if head.arm_length_m is None else head.arm_length_m
     return Recording(source=str(path), sample_rate_hz=rate, channels=channels, segments=segments,
                      events=events, metadata=metadata, arm_length_m=None if math.isnan(arm) else arm,
                      start_time_s=start, calibration=calibration, complete=complete)

@@ -30,7 +30,6 @@ channel, no samples, unwritable output) with one line on stderr.
 
 from __future__ import annotations
 
-import os
 from datetime import datetime
 from pathlib import Path
 
@@ -75,9 +74,7 @@ def uff_channels(path, run=None, channels=None):
     Every channel dataset of the run, cut to the consistent length that
     :func:`identify.runfile.read_run` finds; quantities it knows in SI.
     """
-    import h5py
-
-    from identify.runfile import read_run
+    from identify.runfile import _Reading, channel_datasets, read_run
     from identify.units import COLUMN_NAMES, conversion
 
     from .cmd_info import choose_run, open_run_file
@@ -86,10 +83,11 @@ def uff_channels(path, run=None, channels=None):
     run = rec.metadata.get("run", run)
     n = rec.n_samples
     out = []
-    with open_run_file(path) as f:
+    with open_run_file(path) as f, _Reading(path) as reading:
         run, _ = choose_run(f, path, run)
-        ch = f["runs"][run]["channels"]
-        names = [k for k, d in ch.items() if isinstance(d, h5py.Dataset)]
+        where = f"/runs/{run}"
+        ch = channel_datasets(f["runs"][run], Path(path), where)
+        names = list(ch)
         if channels is not None:
             unknown = [c for c in channels if c not in names]
             if unknown:
@@ -98,6 +96,7 @@ def uff_channels(path, run=None, channels=None):
             names = [c for c in channels]
         for name in names:
             d = ch[name]
+            reading.member = f"{where}/channels/{name}"
             quantity = _s(d.attrs.get("quantity", "")).strip().lower()
             units = _s(d.attrs.get("units", ""))
             x = np.asarray(d[:n], dtype=np.float64)
@@ -167,28 +166,10 @@ def uff_datasets(path, run=None, channels=None, binary=False) -> list[dict]:
     return sets
 
 
-def _tmp_for(out: Path) -> Path:
-    return out.with_name(f".{out.name}.tmp-{os.getpid()}")
-
-
 def _write_atomic(out, writer):
-    out = Path(out)
-    if out.is_dir():
-        raise _usage(f"{out}: is a directory")
-    if not out.parent.exists():
-        raise _usage(f"{out}: folder {out.parent} does not exist")
-    tmp = _tmp_for(out)
-    try:
-        writer(tmp)
-        os.replace(tmp, out)
-    except OSError as exc:
-        raise _usage(f"{out}: cannot write ({exc.strerror or exc})") from None
-    finally:
-        if tmp.exists():
-            try:
-                tmp.unlink()
-            except OSError:
-                pass
+    from identify.atomic import write_atomic
+
+    write_atomic(out, writer)
 
 
 def write_uff(path, out, run=None, channels=None, binary=False) -> int:
@@ -224,16 +205,27 @@ def run(args) -> int:
         channels = [c.strip() for c in args.channels.split(",") if c.strip()]
         if not args.uff:
             raise _usage("--channels applies to --uff only (the CSV holds the analysed channels)")
+    import warnings
+
     from .cmd_info import open_run_file
 
     try:
         open_run_file(args.run_file).close()   # one clear line for a missing or foreign file
-        if args.uff:
-            k = write_uff(args.run_file, args.uff, args.run, channels, args.binary)
-            print(f"wrote {args.uff}: {k} UFF dataset(s) 58{'b' if args.binary else ''}")
-        if args.csv:
-            n = write_csv_export(args.run_file, args.csv, args.run)
-            print(f"wrote {args.csv}: {n} samples")
+        with warnings.catch_warnings():
+            # A damaged file's numbers must give our one line, not numpy's.
+            warnings.simplefilter("ignore")
+            _export(args, channels)
     except RecordingError as exc:
         raise _usage(str(exc)) from None
     return 0
+
+
+def _export(args, channels):
+    from .cmd_info import recover_hint
+
+    if args.uff:
+        k = write_uff(args.run_file, args.uff, args.run, channels, args.binary)
+        print(f"wrote {args.uff}: {k} UFF dataset(s) 58{'b' if args.binary else ''}")
+    if args.csv:
+        n = write_csv_export(args.run_file, args.csv, args.run)
+        print(f"wrote {args.csv}: {n} samples")

@@ -38,7 +38,6 @@ from __future__ import annotations
 import json
 import math
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -84,44 +83,23 @@ def _jsonish(v):
 
 def open_run_file(path, *, retry_s=2.0):
     """Open a run file for reading as a SWMR reader; RecordingError if it is not one."""
-    import h5py
+    from identify.runfile import _Reading, open_run_file as _open, runs_group
 
-    path = Path(path)
-    if not path.exists():
-        raise RecordingError(path, "file not found")
-    if path.is_dir():
-        raise RecordingError(path, "is a directory, not a run file")
-    if not h5py.is_hdf5(str(path)):
-        raise RecordingError(path, "not an HDF5 file")
-    deadline = time.monotonic() + retry_s
-    while True:
-        try:
-            f = h5py.File(path, "r", swmr=True)
-            break
-        except OSError as exc:
-            # The writer holds the file for a moment while it writes the end mark.
-            if "lock" in str(exc).lower() and time.monotonic() < deadline:
-                time.sleep(0.05)
-                continue
-            raise RecordingError(path, f"cannot open the HDF5 file ({exc})") from None
-    fmt = f.attrs.get("format")
-    if fmt is None or _s(fmt) != "finrig-run" or "runs" not in f:
+    # The writer holds the file for a moment while it writes the end mark.
+    f = _open(path, retry_s=retry_s)
+    try:
+        with _Reading(path):
+            runs_group(f, Path(path))
+    except BaseException:
         f.close()
-        raise RecordingError(path, "not a finrig run file (root attribute 'format' is "
-                                   f"{None if fmt is None else _s(fmt)!r}, expected 'finrig-run')")
+        raise
     return f
 
 
 def choose_run(f, path, run=None):
-    names = sorted(f["runs"])
-    if not names:
-        raise RecordingError(path, "no runs under '/runs'")
-    if run is None:
-        if len(names) > 1:
-            raise RecordingError(path, f"holds {len(names)} runs, choose one with --run: {', '.join(names)}")
-        run = names[0]
-    if run not in f["runs"]:
-        raise RecordingError(path, f"no run {run!r}; runs: {', '.join(names)}")
+    from identify.runfile import choose_run as _choose
+
+    _, run, names = _choose(f, Path(path), run, hint="choose one with --run")
     return run, names
 
 
@@ -143,62 +121,62 @@ def _counter_breaks(counter, n, limit=10):
 
 def describe(path, run=None) -> dict:
     """Everything ``rigctl info`` reports, as a JSON-able dict."""
-    import h5py
+    from identify.runfile import (_Reading, channel_datasets, choose_run as _choose,
+                                  counter_dataset, event_rows, run_header, segment_rows)
 
     path = Path(path)
-    with open_run_file(path) as f:
-        run, names = choose_run(f, path, run)
-        g = f["runs"][run]
+    with open_run_file(path) as f, _Reading(path) as reading:
+        g, run, names = _choose(f, path, run, hint="choose one with --run")
+        where = f"/runs/{run}"
+        reading.member = where
+        head = run_header(g, path, where)
         attrs = g.attrs
-        rate = float(attrs.get("sample_rate_hz", math.nan))
-        complete = bool(attrs.get("complete", False))
-        closed = "n_samples" in attrs
+        rate = head.sample_rate_hz
+        complete = head.complete
+        closed = head.n_samples is not None
         channels = {}
         lengths = []
-        if "channels" in g:
-            for name, d in g["channels"].items():
-                if not isinstance(d, h5py.Dataset):
-                    continue
-                info = {"samples": int(d.shape[0]), "units": _s(d.attrs.get("units", "")),
-                        "quantity": _s(d.attrs.get("quantity", "")), "sample_rate_hz": _num(rate),
-                        "dtype": str(d.dtype)}
-                for key in ("sensitivity", "sensitivity_units", "range"):
-                    if key in d.attrs:
-                        info[key] = _jsonish(d.attrs[key])
-                channels[name] = info
-                lengths.append(int(d.shape[0]))
+        for name, d in channel_datasets(g, path, where).items():
+            reading.member = f"{where}/channels/{name}"
+            info = {"samples": int(d.shape[0]), "units": _s(d.attrs.get("units", "")),
+                    "quantity": _s(d.attrs.get("quantity", "")), "sample_rate_hz": _num(rate),
+                    "dtype": str(d.dtype)}
+            for key in ("sensitivity", "sensitivity_units", "range"):
+                if key in d.attrs:
+                    info[key] = _jsonish(d.attrs[key])
+            channels[name] = info
+            lengths.append(int(d.shape[0]))
         counter_info = None
         n = min(lengths) if lengths else 0
-        if "sample_counter" in g:
-            c = g["sample_counter"]
+        c = counter_dataset(g, path, where)
+        if c is not None:
+            reading.member = f"{where}/sample_counter"
             nc = int(c.shape[0])
             n = min(n, nc) if lengths else nc
             breaks = _counter_breaks(c, n) if n else []
             counter_info = {"samples": nc, "first": int(c[0]) if nc else None,
                             "last": int(c[n - 1]) if n else None, "breaks": breaks}
         if closed:
-            n = min(n, int(attrs["n_samples"]))
+            n = min(n, head.n_samples)
+        reading.member = f"{where}/segments"
         segments = []
-        if "segments" in g:
-            for row in g["segments"][()]:
-                last = int(row["last_sample"])
-                segments.append({
-                    "index": int(row["index"]), "kind": _s(row["kind"]),
-                    "frequency_hz": _num(row["frequency_hz"]), "target_level": _num(row["target_level"]),
-                    "achieved_level": _num(row["achieved_level"]), "level_units": _s(row["level_units"]),
-                    "first_sample": int(row["first_sample"]), "last_sample": last if last >= 0 else None,
-                    "open": last < 0})
-        events = []
-        if "events" in g:
-            for row in g["events"][()]:
-                events.append({"time_s": _num(row["time_s"]), "sample": int(row["sample"]),
-                               "kind": _s(row["kind"]), "message": _s(row["message"])})
+        for row in segment_rows(g, path, where):
+            last = row["last_sample"]
+            segments.append({
+                "index": row["index"], "kind": row["kind"],
+                "frequency_hz": _num(row["frequency_hz"]), "target_level": _num(row["target_level"]),
+                "achieved_level": _num(row["achieved_level"]), "level_units": row["level_units"],
+                "first_sample": row["first_sample"], "last_sample": last if last >= 0 else None,
+                "open": last < 0})
+        reading.member = f"{where}/events"
+        events = [dict(e, time_s=_num(e["time_s"])) for e in event_rows(g, path, where)]
+        reading.member = where
         meta = {}
         for key in ("start_time", "software_version", "operator", "host"):
             if key in attrs:
                 meta[key] = _s(attrs[key])
         if "arm_length_m" in attrs:
-            meta["arm_length_m"] = _num(attrs["arm_length_m"])
+            meta["arm_length_m"] = head.arm_length_m
         for key in ("plan", "instruments", "sensors"):
             if key in attrs:
                 try:
@@ -206,11 +184,19 @@ def describe(path, run=None) -> dict:
                 except ValueError:
                     meta[key] = _s(attrs[key])
     state = "complete" if complete else ("closed-incomplete" if closed else "open-or-crashed")
-    return {"file": str(path), "run": run, "runs": names, "complete": complete, "state": state,
-            "sample_rate_hz": _num(rate), "n_samples": int(n),
-            "duration_s": _num(n / rate) if rate > 0 else None,
-            "channels": channels, "sample_counter": counter_info, "segments": segments,
-            "events": events, "metadata": meta}
+    d = {"file": str(path), "run": run, "runs": names, "complete": complete, "state": state,
+         "sample_rate_hz": _num(rate), "n_samples": int(n),
+         "duration_s": _num(n / rate),
+         "channels": channels, "sample_counter": counter_info, "segments": segments,
+         "events": events, "metadata": meta}
+    if state == "open-or-crashed":
+        d["hint"] = recover_hint(path)
+    return d
+
+
+def recover_hint(path) -> str:
+    return (f"if no writer has it open any more, run 'rigctl recover {path}' to make it a closed "
+            f"file that any HDF5 reader opens")
 
 
 def _fmt(v, spec="g"):
@@ -225,6 +211,8 @@ def format_summary(d: dict) -> str:
     lines.append(f"{d['file']}: run {d['run']!r}" +
                  (f" ({len(d['runs'])} runs: {', '.join(d['runs'])})" if len(d["runs"]) > 1 else ""))
     lines.append(f"  state: {state[d['state']]}")
+    if d.get("hint"):
+        lines.append(f"  hint: {d['hint']}")
     m = d["metadata"]
     who = ", ".join(x for x in (
         f"started {m['start_time']}" if m.get("start_time") else "",
@@ -276,8 +264,13 @@ def format_summary(d: dict) -> str:
 
 
 def run(args) -> int:
+    import warnings
+
     try:
-        d = describe(args.run_file, run=args.run)
+        with warnings.catch_warnings():
+            # A damaged file's numbers must give our one line, not numpy's.
+            warnings.simplefilter("ignore")
+            d = describe(args.run_file, run=args.run)
     except RecordingError as exc:
         raise _usage(str(exc)) from None
     if args.json:
