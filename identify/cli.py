@@ -15,6 +15,7 @@ import argparse
 import json
 import os
 import sys
+import warnings
 from pathlib import Path
 
 from .errors import RecordingError
@@ -39,20 +40,54 @@ def _load(args):
 def _atomic_write_text(path: Path, text: str):
     """Write through a temporary name so a crash never leaves a half file
     under the real name."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text)
-    tmp.replace(path)
+    from .atomic import write_text_atomic
+    write_text_atomic(path, text)
+
+
+def _check_outputs(*paths):
+    """Refuse an unusable output path before the work, not after it."""
+    for p in paths:
+        if p:
+            if Path(p).is_dir():
+                raise RecordingError(p, "is a directory, expected a file name")
+            _check_folder(Path(p).parent)
+
+
+def _check_folder(path):
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise RecordingError(p, "is a file, expected a folder for the output")
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise RecordingError(p, f"{parent} is a file, not a folder")
+            break
+
+
+def _incomplete(rec):
+    """The warning every reader gives for a run that did not finish, or None."""
+    from .load import incomplete_warning
+    return incomplete_warning(rec)
 
 
 def cmd_fit(args) -> int:
     from .fit import fit_recording
     from .table import format_table
+    if args.bootstrap < 0:
+        raise RecordingError("--bootstrap", f"{args.bootstrap} replicates: must be >= 0")
+    if not 0 <= args.seed < 2 ** 32:
+        raise RecordingError("--seed", f"{args.seed} must be an integer from 0 to {2 ** 32 - 1}")
+    _check_outputs(args.json, args.model_out)
+    if args.plots:
+        _check_folder(args.plots)
     rec = _load(args)
-    report = fit_recording(rec, n_boot=args.bootstrap, seed=args.seed)
+    warn = _incomplete(rec)
+    report = fit_recording(rec, n_boot=args.bootstrap, seed=args.seed, warnings=[warn] if warn else ())
     print(format_table(report))
     if args.json:
-        _atomic_write_text(Path(args.json), json.dumps(report.as_json(), indent=2) + "\n")
+        d = report.as_json()
+        d["complete"] = rec.complete
+        _atomic_write_text(Path(args.json), json.dumps(d, indent=2) + "\n")
         print(f"wrote {args.json}")
     if args.model_out:
         model = {"model": "hinge_eq3", "units": report.units, "parameters": report.average,
@@ -81,9 +116,13 @@ def _require_one_cycle(rec):
 
 def cmd_map(args) -> int:
     from .forcestate import write_map
+    _check_folder(args.out)
     rec = _load(args)
     if "moment" in rec.channels or "force" in rec.channels:
         _require_one_cycle(rec)
+    warn = _incomplete(rec)
+    if warn:
+        print(f"warning: {warn}")
     for p in write_map(rec, Path(args.out)):
         print(f"wrote {p}")
     return 0
@@ -93,6 +132,9 @@ def cmd_explain(args) -> int:
     from .explain import explain, model_from_file
     from .explain_output import build, summary
     from .explain_response import response_nrmse
+    _check_outputs(args.json)
+    if args.report:
+        _check_folder(args.report)
     rec = _load(args)
     baseline = args.baseline
     if baseline not in ("hinge", "linear"):
@@ -102,13 +144,21 @@ def cmd_explain(args) -> int:
     result = explain(rec, baseline=baseline)
     response = {"response_nrmse_baseline": response_nrmse(rec, result.baseline),
                 "response_nrmse_final": response_nrmse(rec, result.final)}
+    if None in response.values():
+        response = None  # a model that cannot be simulated has no response figure
     d = build(result, response=response)
     d["source"] = str(args.recording)
+    d["complete"] = rec.complete
+    warn = _incomplete(rec)
+    if warn:
+        d.setdefault("warnings", []).append(warn)
     from .trends import frequency_trends
     trend = frequency_trends(rec)
     if trend is not None:
         d["trends"] = [trend]
     print(summary(d, args.recording))
+    if warn:
+        print(f"warning: {warn}")
     if args.json:
         _atomic_write_text(Path(args.json), json.dumps(d, indent=2) + "\n")
         print(f"wrote {args.json}")
@@ -150,9 +200,19 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return args.func(args)
+        with warnings.catch_warnings():
+            # numpy's RuntimeWarnings on odd data would print before (and
+            # instead of) our one line; every input is checked where it is read.
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return args.func(args)
     except RecordingError as e:
-        print(f"identify: error: {e}", file=sys.stderr)
+        print(f"identify: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        # An output path that cannot be written (a folder of figures on a
+        # full or read-only disk): the user's to fix, not a bug.
+        where = e.filename or getattr(args, "recording", "")
+        print(f"identify: error: {where}: {_one_line(e.strerror or e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("identify: interrupted", file=sys.stderr)
@@ -160,9 +220,13 @@ def main(argv=None) -> int:
     except Exception as e:  # a bug, not bad input: say so on one line
         if os.environ.get("IDENTIFY_DEBUG"):
             raise
-        print(f"identify: internal error: {type(e).__name__}: {e} "
+        print(f"identify: internal error: {type(e).__name__}: {_one_line(e)} "
               "(set IDENTIFY_DEBUG=1 for the traceback)", file=sys.stderr)
         return 1
+
+
+def _one_line(e) -> str:
+    return " ".join(str(e).split())
 
 
 if __name__ == "__main__":

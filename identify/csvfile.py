@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import RecordingError
+from .limits import MAX_SEGMENT_INDEX
 from .recording import CHANNEL_UNITS, Recording, Segment
 from .units import COLUMN_NAMES, conversion
 
@@ -85,11 +86,13 @@ def segments_from_labels(labels, source, *, where=None) -> list[Segment]:
     labels = np.asarray(labels, dtype=float)
     if labels.size == 0:
         return []
-    ok = np.isfinite(labels) & (labels == np.round(labels)) & (labels >= REST_LABEL)
+    ok = (np.isfinite(labels) & (labels == np.round(labels)) & (labels >= REST_LABEL)
+          & (labels <= MAX_SEGMENT_INDEX))
     if not ok.all():
         i = int(np.flatnonzero(~ok)[0])
         raise RecordingError(
-            source, f"segment label {labels[i]!r} at {where(i)} is not an integer >= -1")
+            source, f"segment label {labels[i]:.9g} at {where(i)} is not an integer from -1 to "
+                    f"{MAX_SEGMENT_INDEX}")
     labels = labels.astype(np.int64)
     starts = np.concatenate(([0], np.flatnonzero(np.diff(labels)) + 1))
     ends = np.concatenate((starts[1:] - 1, [labels.size - 1]))
@@ -304,6 +307,9 @@ def read_csv(path, *, sample_rate_hz=None) -> Recording:
     if not isinstance(start, float):
         raise RecordingError(path, f"metadata start_time_s {start!r} is not a number")
 
+    complete = metadata.pop("complete", "true")
+    if str(complete).lower() not in ("true", "false"):
+        raise RecordingError(path, f"metadata complete {complete!r} must be true or false")
     arm = metadata.pop("arm_length_m", None)
     if isinstance(arm, float) and math.isnan(arm):
         arm = None
@@ -311,7 +317,7 @@ def read_csv(path, *, sample_rate_hz=None) -> Recording:
         raise RecordingError(path, f"metadata arm_length_m {arm!r} is not a number")
     return Recording(source=str(path), sample_rate_hz=float(rate), channels=channels,
                      segments=segments, metadata=metadata, arm_length_m=arm,
-                     start_time_s=float(start))
+                     start_time_s=float(start), complete=str(complete).lower() == "true")
 
 
 # ---------------------------------------------------------------- writing
@@ -347,8 +353,10 @@ def write_csv(rec: Recording, path) -> None:
     lines = [f"# sample_rate_hz: {rec.sample_rate_hz!r}"]
     if rec.arm_length_m is not None:
         lines.append(f"# arm_length_m: {float(rec.arm_length_m)!r}")
+    if not rec.complete:
+        lines.append("# complete: false")  # an incomplete run stays marked so in its copies
     for key, value in rec.metadata.items():
-        if key in ("sample_rate_hz", "arm_length_m", "start_time_s"):
+        if key in ("sample_rate_hz", "arm_length_m", "start_time_s", "complete"):
             continue
         if isinstance(value, (str, int, float, np.floating, np.integer)) and not isinstance(value, bool):
             lines.append(f"# {_clean(key).replace(':', '_')}: {_clean(value)}")

@@ -64,6 +64,8 @@ def model_from_file(path, *, fixed=False) -> Model:
     {"terms": [...], "parameters": {column: value}, "nonlinear_parameters": {term: value}}
     or {"model": "hinge_eq3", "parameters": {"K1": .., ..., "J": ..}}."""
     import json
+
+    from .modelfile import check_model
     try:
         d = json.loads(Path(path).read_text())
     except FileNotFoundError:
@@ -74,6 +76,7 @@ def model_from_file(path, *, fixed=False) -> Model:
         d = d["final"]
     if not isinstance(d, dict) or "parameters" not in d:
         raise RecordingError(path, "model file needs a 'parameters' object")
+    check_model(path, d)
     p = d["parameters"]
     if d.get("model") == "hinge_eq3" or "terms" not in d:
         need = ("K1", "K2", "K3", "s1", "s2", "C1", "Fc", "P", "J")

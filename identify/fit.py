@@ -29,6 +29,9 @@ from .hinge import (PARAMETER_NAMES, ROTATIONAL_UNITS, TRANSLATIONAL_UNITS, Hing
                     restoring_force)
 from .spectral import noise_floor
 
+#: Fewest samples per excitation cycle a sine segment needs to be fitted.
+MIN_SAMPLES_PER_CYCLE = 8
+
 
 @dataclass
 class FitRow:
@@ -44,7 +47,7 @@ class FitRow:
     offsets: dict = field(default_factory=dict)
 
     def hinge(self) -> HingeParams:
-        return HingeParams.from_dict(self.params)
+        return HingeParams.from_fit(self.params)
 
     def as_json(self) -> dict:
         d = {"frequency_hz": self.frequency_hz, "segments": self.segments}
@@ -119,7 +122,7 @@ def prepare(rec, segments) -> GroupData:
 def _nrmse(sol: Solution, q, qd, qdd, load) -> float:
     """RMS of the restoring-moment residual over the std of the measured
     restoring moment, on the averaged samples used in the fit."""
-    p = HingeParams.from_dict(sol.as_dict())
+    p = HingeParams.from_fit(sol.as_dict())
     f_meas = load - p.J * qdd
     r = f_meas - restoring_force(p, q, qd)
     return float(np.sqrt(np.mean(r ** 2)) / max(np.std(f_meas), 1e-300))
@@ -199,7 +202,7 @@ def _align_offsets(q, qd, qdd, load, seg, n_seg, fixed_J):
     span = float(np.ptp(q))
     for it in range(8):
         sol = BreakpointProblem(q + off[seg], qd, qdd, load, fixed_J=fixed_J).search(n_grid=60, refine=3)
-        p = HingeParams.from_dict(sol.as_dict())
+        p = HingeParams.from_fit(sol.as_dict())
         moved = 0.0
         for k in range(n_seg):
             m = seg == k
@@ -250,8 +253,16 @@ def fit_recording(rec, *, n_boot=100, seed=0, fixed_J=None, warnings=()) -> FitR
     segments = classify_segments(rec)
     fs = rec.sample_rate_hz
     short = [s for s in segments if s.kind == "sine" and s.n_samples * s.frequency_hz / fs < 2.0]
-    segments = [s for s in segments if s not in short]
+    # Cycle-averaged states need a few samples per cycle; near the Nyquist
+    # frequency a "sine" is aliased noise or a drive artefact.
+    fast = [s for s in segments if s.kind == "sine" and s not in short
+            and not s.frequency_hz * MIN_SAMPLES_PER_CYCLE <= fs]
+    segments = [s for s in segments if s not in short and s not in fast]
     groups = group_by_frequency(segments)
+    if not groups and fast:
+        raise RecordingError(rec.source, f"every sine segment has fewer than {MIN_SAMPLES_PER_CYCLE} "
+                             f"samples per cycle (excitation at {fast[0].frequency_hz:.6g} Hz, "
+                             f"sampled at {fs:.6g} Hz): too close to the Nyquist frequency to fit")
     if not groups:
         raise RecordingError(rec.source, "holds no sine segment of at least two whole cycles "
                              "to fit Eq. 3 to (too short, or no sine excitation found)")
@@ -272,9 +283,16 @@ def fit_recording(rec, *, n_boot=100, seed=0, fixed_J=None, warnings=()) -> FitR
     derived = sorted({n for gd in gds for d in gd.derivers for n in d.derived})
     absolute = gds[0].absolute
     w = list(warnings)
+    if fast:
+        w.append(f"{len(fast)} sine segment(s) with fewer than {MIN_SAMPLES_PER_CYCLE} samples per "
+                 "cycle were left out: " + ", ".join(str(s.index) for s in fast))
     if short:
         w.append(f"{len(short)} sine segment(s) shorter than two cycles were left out: "
                  + ", ".join(str(s.index) for s in short))
+    for r in rows + [all_row]:
+        if r.params["Fc"] < 0:
+            w.append(f"{r.label}: Fc estimate {r.params['Fc']:.3g} is below 0, i.e. no friction "
+                     "resolved above the noise; reported as estimated, evaluated as 0")
     for name, frac in rec.clipped.items():
         w.append(f"channel '{name}' is clipped on {100 * frac:.2f} % of samples")
     if derived:

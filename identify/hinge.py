@@ -55,6 +55,16 @@ class HingeParams:
         names = {f.name for f in fields(cls)}
         return cls(**{k: float(v) for k, v in d.items() if k in names})
 
+    @classmethod
+    def from_fit(cls, d: dict) -> "HingeParams":
+        """The law a fit's estimates describe.  Noise can make the estimate
+        of a small friction slightly negative; Eq. 3 has Fc >= 0, so such an
+        estimate is evaluated as no friction (the fit still reports it as
+        estimated, with a warning)."""
+        p = {k: float(v) for k, v in d.items() if k in {f.name for f in fields(cls)}}
+        p["Fc"] = max(p.get("Fc", 0.0), 0.0)
+        return cls(**p)
+
     def replace(self, **kw) -> "HingeParams":
         d = self.as_dict()
         d.update(kw)

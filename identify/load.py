@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from .errors import RecordingError
+from .limits import ARM_LENGTH_M, SAMPLE_RATE_HZ, SIGNAL_PEAK, in_range
 from .quality import clipped_fraction
-from .recording import Recording
+from .recording import CHANNEL_UNITS, Recording
 
 FORMATS = {".csv": "csv", ".txt": "csv", ".h5": "run", ".hdf5": "run", ".mat": "mat"}
 MIN_SAMPLES = 16
@@ -37,8 +38,12 @@ def load_recording(path, *, channel_map=None, run=None, sample_rate_hz=None,
         raise RecordingError(path, "is a directory, not a recording")
     if path.stat().st_size == 0:
         raise RecordingError(path, "empty file")
-    if sample_rate_hz is not None and not float(sample_rate_hz) > 0:
-        raise RecordingError(path, f"sample rate {sample_rate_hz!r} must be > 0")
+    if sample_rate_hz is not None and not in_range(float(sample_rate_hz), SAMPLE_RATE_HZ):
+        raise RecordingError(path, f"sample rate {sample_rate_hz!r} Hz must be finite and > 0 "
+                                   f"(up to {SAMPLE_RATE_HZ[1]:g})")
+    if arm_length_m is not None and not in_range(float(arm_length_m), ARM_LENGTH_M):
+        raise RecordingError(path, f"arm length {arm_length_m!r} m (--arm-length) must be > 0: "
+                                   f"from {ARM_LENGTH_M[0]:g} to {ARM_LENGTH_M[1]:g} m")
     if channel_map is not None and kind != "mat":
         raise RecordingError(path, "a channel map applies to .mat files only")
     if run is not None and kind != "run":
@@ -62,10 +67,28 @@ def load_recording(path, *, channel_map=None, run=None, sample_rate_hz=None,
 
     if arm_length_m is not None:
         rec.arm_length_m = float(arm_length_m)
-    if rec.arm_length_m is not None and not rec.arm_length_m > 0:
-        raise RecordingError(path, f"arm length {rec.arm_length_m!r} m must be > 0")
+    if rec.arm_length_m is not None and not in_range(rec.arm_length_m, ARM_LENGTH_M):
+        raise RecordingError(path, f"arm length (arm_length_m) {rec.arm_length_m!r} m must be > 0: "
+                                   f"from {ARM_LENGTH_M[0]:g} to {ARM_LENGTH_M[1]:g} m (NaN if unknown)")
     validate(rec, path)
     return rec
+
+
+def incomplete_warning(rec: Recording) -> str | None:
+    """What a reader says about a run that did not finish (None if it did)."""
+    if rec.complete:
+        return None
+    run = rec.metadata.get("run")
+    what = f"run {run!r}" if run else "the run"
+    if rec.metadata.get("state") == "closed-incomplete":
+        why = "the writer closed it without an end of plan (aborted, or ended with errors)"
+    else:
+        why = ("it has no end mark (still being written, or the writer died; "
+               "'rigctl recover' makes it a closed file)")
+    cut = rec.metadata.get("truncated_at_sample")
+    tail = f", cut at a sample-counter break at sample {cut}" if cut is not None else ""
+    return (f"{what} is INCOMPLETE: {why}; results use its {rec.n_samples} consistent "
+            f"samples ({rec.duration_s:.3g} s){tail}")
 
 
 def _mat_variables(path):
@@ -96,6 +119,8 @@ def validate(rec: Recording, source) -> None:
     if n == 0:
         raise RecordingError(source, "no samples")
     for q, x in ch.items():
+        if np.iscomplexobj(x):
+            raise RecordingError(source, f"channel {q!r} holds complex values; expected real samples")
         bad = ~np.isfinite(np.asarray(x, dtype=np.float64))
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
@@ -104,8 +129,9 @@ def validate(rec: Recording, source) -> None:
                                          f"({int(bad.sum())} non-finite samples)")
     if n < MIN_SAMPLES:
         raise RecordingError(source, f"too few samples: {n}, needs at least {MIN_SAMPLES}")
-    if not (rec.sample_rate_hz > 0 and math.isfinite(rec.sample_rate_hz)):
-        raise RecordingError(source, f"sample rate {rec.sample_rate_hz!r} Hz must be > 0")
+    if not in_range(rec.sample_rate_hz, SAMPLE_RATE_HZ):
+        raise RecordingError(source, f"sample rate {rec.sample_rate_hz!r} Hz must be finite and > 0 "
+                                     f"(up to {SAMPLE_RATE_HZ[1]:g})")
     for seg in rec.segments:
         if not 0 <= seg.first <= seg.last < n:
             raise RecordingError(source, f"segment {seg.index} spans samples {seg.first}..{seg.last}, "
@@ -114,6 +140,13 @@ def validate(rec: Recording, source) -> None:
         lo, hi = float(np.min(x)), float(np.max(x))
         if lo == hi:  # a dead sensor, not an ADC limit
             raise RecordingError(source, f"channel {q!r} is constant (every sample is {lo:.6g}): no signal")
+        peak = max(abs(lo), abs(hi))
+        if not in_range(peak, SIGNAL_PEAK):
+            i = int(np.argmax(np.abs(x)))
+            raise RecordingError(
+                source, f"channel {q!r} peaks at {x[i]:.6g} {CHANNEL_UNITS.get(q, '')} (sample {i}): outside "
+                        f"{SIGNAL_PEAK[0]:g} .. {SIGNAL_PEAK[1]:g}, no measured signal is that "
+                        f"{'large' if peak > 1 else 'small'} (a corrupt sample or a wrong unit)")
         frac = clipped_fraction(x)
         if frac > MAX_CLIPPED:
             raise RecordingError(

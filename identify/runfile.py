@@ -623,7 +623,8 @@ def read_run(path, run=None) -> Recording:
                 short = ", ".join(f"{k} ({v})" for k, v in lengths.items() if v < declared)
                 raise RecordingError(path, f"{where} says n_samples={declared} but {short} hold fewer")
             n = min(n, declared)
-        metadata = {"run": run}
+        metadata = {"run": run, "state": "complete" if complete else
+                    ("closed-incomplete" if head.n_samples is not None else "open-or-crashed")}
         start = 0.0
         if counter is not None and n:
             reading.member = f"{where}/sample_counter"

@@ -50,6 +50,8 @@ def harmonic_share(x, fs: float, f0: float, n_harmonics: int = 10) -> float:
         if h * f0 >= fs / 2:
             break
         cols += [np.sin(2 * np.pi * h * f0 * t), np.cos(2 * np.pi * h * f0 * t)]
+    if not cols:
+        return 0.0  # at or above the Nyquist frequency: no resolvable sine
     X = np.column_stack(cols)
     # Normal equations: the harmonics are nearly orthogonal over whole
     # cycles, so this is well conditioned and far faster than lstsq.
