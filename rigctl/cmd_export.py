@@ -210,19 +210,37 @@ def run(args) -> int:
     from .cmd_info import open_run_file
 
     try:
-        open_run_file(args.run_file).close()   # one clear line for a missing or foreign file
+        state = _run_state(args.run_file, args.run)  # one clear line for a missing or foreign file
         with warnings.catch_warnings():
             # A damaged file's numbers must give our one line, not numpy's.
             warnings.simplefilter("ignore")
             _export(args, channels)
     except RecordingError as exc:
         raise _usage(str(exc)) from None
+    if state is not None:
+        print(f"warning: {state}")
     return 0
 
 
-def _export(args, channels):
-    from .cmd_info import recover_hint
+def _run_state(path, run):
+    """What to warn about an incomplete run (None for a complete one)."""
+    from identify.runfile import _Reading, choose_run, run_header
 
+    from .cmd_info import open_run_file, recover_hint
+
+    with open_run_file(path) as f, _Reading(path):
+        g, name, _ = choose_run(f, Path(path), run, hint="choose one with --run")
+        head = run_header(g, Path(path), f"/runs/{name}")
+    if head.complete:
+        return None
+    if head.n_samples is not None:
+        return (f"run {name!r} is INCOMPLETE (closed by the writer: aborted or ended with errors); "
+                f"its consistent samples were exported")
+    return (f"run {name!r} is INCOMPLETE (no end mark: still being written, or the writer died); "
+            f"its samples up to the last flush were exported; {recover_hint(path)}")
+
+
+def _export(args, channels):
     if args.uff:
         k = write_uff(args.run_file, args.uff, args.run, channels, args.binary)
         print(f"wrote {args.uff}: {k} UFF dataset(s) 58{'b' if args.binary else ''}")
