@@ -50,17 +50,19 @@ def _check_outputs(*paths):
         if p:
             if Path(p).is_dir():
                 raise RecordingError(p, "is a directory, expected a file name")
-            _check_folder(Path(p).parent)
+            _check_folder(Path(p).parent, named=p)
 
 
-def _check_folder(path):
+def _check_folder(path, named=None):
+    """An output folder must be a folder, or creatable: no file in the way."""
     p = Path(path)
     if p.exists() and not p.is_dir():
-        raise RecordingError(p, "is a file, expected a folder for the output")
+        raise RecordingError(named or p, f"{p} is a file, not a folder" if named
+                             else "is a file, expected a folder for the output")
     for parent in p.parents:
         if parent.exists():
             if not parent.is_dir():
-                raise RecordingError(p, f"{parent} is a file, not a folder")
+                raise RecordingError(named or p, f"{parent} is a file, not a folder")
             break
 
 
@@ -211,7 +213,8 @@ def main(argv=None) -> int:
     except OSError as e:
         # An output path that cannot be written (a folder of figures on a
         # full or read-only disk): the user's to fix, not a bug.
-        where = e.filename or getattr(args, "recording", "")
+        where = e.filename or next((v for v in (getattr(args, k, None) for k in (
+            "out", "report", "plots", "json", "model_out", "recording")) if v), "")
         print(f"identify: error: {where}: {_one_line(e.strerror or e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

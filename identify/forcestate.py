@@ -23,7 +23,6 @@ Outputs are written atomically: to ``name.part`` first, then renamed.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -762,30 +761,20 @@ def damping_section(s: ForceStateSamples, *, rel_width=0.08, min_samples=200) ->
 # writing
 # --------------------------------------------------------------------------
 
-def _tmp(path: Path) -> Path:
-    return path.with_name(path.name + ".part")
-
-
 def _save_fig(fig, path: Path, dpi=130):
     import matplotlib.pyplot as plt
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp(path)
+
+    from .atomic import write_atomic
     try:
-        fig.savefig(tmp, format="png", dpi=dpi)
-        os.replace(tmp, path)
+        write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=dpi), make_parents=True)
     finally:
         plt.close(fig)
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 
 def _write_text(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp(path)
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
+    from .atomic import write_text_atomic
+    return write_text_atomic(path, text)
 
 
 def _thin(n, max_points, seed=0):
@@ -1042,22 +1031,27 @@ def write_csv(s: ForceStateSamples, grid: ForceStateMap, path: Path, source="") 
 
 
 def write_npz(s: ForceStateSamples, grid: ForceStateMap, path: Path, source="") -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp(path)
+    from .atomic import write_atomic
+
     u = s.units
-    with open(tmp, "wb") as fh:
-        np.savez(fh, theta=grid.theta, theta_dot=grid.theta_dot, theta_edges=grid.theta_edges,
-                 theta_dot_edges=grid.theta_dot_edges, f_mean=grid.f_mean, count=grid.count,
-                 f_std=grid.f_std, f_filled=grid.f_filled, theta_mean=grid.theta_mean,
-                 theta_dot_mean=grid.theta_dot_mean, J=s.J, J_estimated=s.fit.J_estimated,
-                 frequency_hz=np.nan if s.frequency_filter is None else s.frequency_filter,
-                 rotational=s.rotational, source=str(source),
-                 units=np.array([f"{k}={v}" for k, v in
-                                 (("theta", u["theta"]), ("theta_dot", u["theta_dot"]),
-                                  ("f", u["f"]), ("J", u["J"]))]),
-                 elastic_knots=s.fit.knots, elastic_g=s.fit.g)
-    os.replace(tmp, path)
-    return path
+
+    def writer(tmp):
+        with open(tmp, "wb") as fh:
+            _savez(fh, s, grid, u, source)
+    return write_atomic(path, writer, make_parents=True)
+
+
+def _savez(fh, s, grid, u, source):
+    np.savez(fh, theta=grid.theta, theta_dot=grid.theta_dot, theta_edges=grid.theta_edges,
+             theta_dot_edges=grid.theta_dot_edges, f_mean=grid.f_mean, count=grid.count,
+             f_std=grid.f_std, f_filled=grid.f_filled, theta_mean=grid.theta_mean,
+             theta_dot_mean=grid.theta_dot_mean, J=s.J, J_estimated=s.fit.J_estimated,
+             frequency_hz=np.nan if s.frequency_filter is None else s.frequency_filter,
+             rotational=s.rotational, source=str(source),
+             units=np.array([f"{k}={v}" for k, v in
+                             (("theta", u["theta"]), ("theta_dot", u["theta_dot"]),
+                              ("f", u["f"]), ("J", u["J"]))]),
+             elastic_knots=s.fit.knots, elastic_g=s.fit.g)
 
 
 def write_map(rec, out_dir, *, frequency_hz=None, J=None, n=(41, 41)) -> list[Path]:

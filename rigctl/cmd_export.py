@@ -182,7 +182,13 @@ def write_uff(path, out, run=None, channels=None, binary=False) -> int:
         # 58b set written in "overwrite" mode.
         if tmp.exists():
             tmp.unlink()
-        pyuff.UFF(str(tmp)).write_sets(sets, mode="add")
+        open(tmp, "x").close()  # an unwritable folder: the OSError, not pyuff's bare Exception
+        try:
+            pyuff.UFF(str(tmp)).write_sets(sets, mode="add")
+        except OSError:
+            raise
+        except Exception as exc:  # pyuff wraps its failures in Exception
+            raise RecordingError(out, f"cannot write the UFF file ({exc})") from None
 
     _write_atomic(out, writer)
     return len(sets)
