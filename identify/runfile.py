@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -383,7 +384,8 @@ def open_run_file(path, *, retry_s=0.0):
             return h5py.File(path, "r", swmr=True)
         except (OSError, RuntimeError) as exc:
             text = " ".join(str(exc).split())
-            if "lock" in text.lower() and time.monotonic() < deadline:
+            # "unable to lock file" / "file locking", not "sblock->base_addr" of a truncated file
+            if re.search(r"\block", text, re.IGNORECASE) and time.monotonic() < deadline:
                 time.sleep(0.05)
                 continue
             raise RecordingError(path, f"cannot open the HDF5 file ({text}); the file is "
