@@ -211,10 +211,9 @@ def main(argv=None) -> int:
         print(f"identify: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except OSError as e:
-        # An output path that cannot be written (a folder of figures on a
-        # full or read-only disk): the user's to fix, not a bug.
-        where = e.filename or next((v for v in (getattr(args, k, None) for k in (
-            "out", "report", "plots", "json", "model_out", "recording")) if v), "")
+        # A file that cannot be opened or read (permissions, a vanished
+        # disk); outputs report their own path through identify.atomic.
+        where = e.filename or getattr(args, "recording", "")
         print(f"identify: error: {where}: {_one_line(e.strerror or e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

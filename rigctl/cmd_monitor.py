@@ -164,17 +164,26 @@ class RunView:
             raise RecordingError(p, "not an HDF5 file")
         try:
             f = h5py.File(p, "r", swmr=True, locking=False)
-        except OSError as exc:
+        except (OSError, RuntimeError) as exc:  # RuntimeError: a file cut inside its superblock
             raise RecordingError(p, f"cannot open the HDF5 file for reading ({exc})") from None
+        from identify.runfile import (_Reading, channel_datasets, counter_dataset, event_rows,
+                                      run_header, runs_group, segment_rows)
         try:
-            if _s(f.attrs.get("format", "")) != "finrig-run" or "runs" not in f:
-                raise RecordingError(p, "not a finrig run file (root attribute 'format' is not 'finrig-run')")
-            self.run, _ = choose_run(f, p, self.run)
-            g = f["runs"][self.run]
-            self.rate = float(g.attrs["sample_rate_hz"])
-            self.closed = "n_samples" in g.attrs
-            self.complete = bool(g.attrs.get("complete", False))
-            self._setup_channels(g)
+            with _Reading(p) as reading:
+                runs_group(f, p)
+                self.run, _ = choose_run(f, p, self.run)
+                g = f["runs"][self.run]
+                where = reading.member = f"/runs/{self.run}"
+                head = run_header(g, p, where)
+                self.rate = head.sample_rate_hz
+                self.closed = head.n_samples is not None
+                self.complete = head.complete
+                # Checked once here so that polling can trust types and shapes.
+                channel_datasets(g, p, where)
+                counter_dataset(g, p, where)
+                segment_rows(g, p, where)
+                event_rows(g, p, where)
+                self._setup_channels(g)
         except Exception:
             f.close()
             raise
@@ -198,8 +207,10 @@ class RunView:
         from identify.recording import CHANNEL_UNITS
         from identify.units import COLUMN_NAMES, conversion
 
+        from identify.runfile import channel_datasets
+
         self.channels = []   # (name, quantity, factor to SI, si units)
-        for name, d in g["channels"].items():
+        for name, d in channel_datasets(g, self.path, f"/runs/{self.run}").items():
             quantity = _s(d.attrs.get("quantity", "")).strip().lower()
             units = _s(d.attrs.get("units", ""))
             factor, q, u = 1.0, quantity or name, units
@@ -263,7 +274,9 @@ class RunView:
         return grew
 
     def _read(self, name, factor, a, b):
-        x = np.asarray(self.g["channels"][name][a:b], dtype=np.float64)
+        from identify.runfile import _Reading
+        with _Reading(self.path, f"/runs/{self.run}/channels/{name}"):
+            x = np.asarray(self.g["channels"][name][a:b], dtype=np.float64)
         return x * factor if factor != 1.0 else x
 
     @property
@@ -405,14 +418,8 @@ def render_png(path, out, *, run=None, window_s=10.0, max_points=MAX_POINTS, map
         fig = Figure(figsize=(12, 7), dpi=100, layout="constrained")
         FigureCanvasAgg(fig)
         draw(fig, view)
-        out = Path(out)
-        tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}.png")
-        try:
-            fig.savefig(tmp, format="png")
-            os.replace(tmp, out)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+        from identify.atomic import write_atomic
+        write_atomic(out, lambda tmp: fig.savefig(tmp, format="png"))
     finally:
         view.close()
     return view
@@ -449,8 +456,10 @@ def run(args) -> int:
             out = Path(args.once)
             if not out.parent.exists():
                 raise _usage(f"{out}: folder {out.parent} does not exist")
-            view = render_png(args.run_file, out, run=args.run, window_s=args.window,
-                              max_points=args.max_points, map_points=args.map_points)
+            from identify.runfile import _Reading
+            with _Reading(args.run_file, "/runs"):  # a damaged chunk: one line, not a traceback
+                view = render_png(args.run_file, out, run=args.run, window_s=args.window,
+                                  max_points=args.max_points, map_points=args.map_points)
             print(f"wrote {out}: {view.n} samples, {_state_text(view)}")
             return 0
         if not _has_display():

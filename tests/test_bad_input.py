@@ -358,3 +358,12 @@ def test_complete_run_has_no_warning(tmp_path, capsys):
     assert status == 0 and "warning" not in out
     status, out, err = rigctl(["info", path, "--json"], capsys)
     assert "hint" not in json.loads(out)
+
+
+@pytest.mark.parametrize("case", ALL_CASES)
+def test_malformed_run_file_monitor_once(tmp_path, capsys, case):
+    path = tmp_path / "bad.h5"
+    words = make_case(case, path)
+    status, _, err = rigctl(["monitor", path, "--once", tmp_path / "frame.png"], capsys)
+    assert_one_line(status, err, "bad.h5", *words)
+    assert not (tmp_path / "frame.png").exists() and leftovers(tmp_path) == []
