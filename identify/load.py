@@ -49,21 +49,12 @@ def load_recording(path, *, channel_map=None, run=None, sample_rate_hz=None,
     if run is not None and kind != "run":
         raise RecordingError(path, "choosing a run applies to .h5/.hdf5 run files only")
 
-    if kind == "csv":
-        from .csvfile import read_csv
-        rec = read_csv(path, sample_rate_hz=sample_rate_hz)
-    elif kind == "mat":
-        from .matfile import read_mat
-        if not channel_map:
-            raise RecordingError(path, "a .mat file needs a channel map, e.g. "
-                                       "force=V1[N],displacement=V2[m]" + _mat_variables(path))
-        rec = read_mat(path, channel_map, sample_rate_hz=sample_rate_hz)
-    else:
-        from .runfile import read_run
-        rec = read_run(path, run=run)
-        if sample_rate_hz is not None and abs(rec.sample_rate_hz - sample_rate_hz) > 1e-6 * rec.sample_rate_hz:
-            raise RecordingError(path, f"sample rate disagrees: the run file says "
-                                       f"{rec.sample_rate_hz:.9g} Hz, the argument {sample_rate_hz:.9g} Hz")
+    try:
+        rec = _read(path, kind, channel_map, run, sample_rate_hz)
+    except (OSError, RuntimeError) as exc:
+        # The readers name what they can; this is the net for a file that
+        # vanishes, cannot be read, or fails inside h5py or scipy.
+        raise RecordingError(path, f"cannot read the file ({' '.join(str(exc).split())})") from None
 
     if arm_length_m is not None:
         rec.arm_length_m = float(arm_length_m)
@@ -71,6 +62,24 @@ def load_recording(path, *, channel_map=None, run=None, sample_rate_hz=None,
         raise RecordingError(path, f"arm length (arm_length_m) {rec.arm_length_m!r} m must be > 0: "
                                    f"from {ARM_LENGTH_M[0]:g} to {ARM_LENGTH_M[1]:g} m (NaN if unknown)")
     validate(rec, path)
+    return rec
+
+
+def _read(path, kind, channel_map, run, sample_rate_hz) -> Recording:
+    if kind == "csv":
+        from .csvfile import read_csv
+        return read_csv(path, sample_rate_hz=sample_rate_hz)
+    if kind == "mat":
+        from .matfile import read_mat
+        if not channel_map:
+            raise RecordingError(path, "a .mat file needs a channel map, e.g. "
+                                       "force=V1[N],displacement=V2[m]" + _mat_variables(path))
+        return read_mat(path, channel_map, sample_rate_hz=sample_rate_hz)
+    from .runfile import read_run
+    rec = read_run(path, run=run)
+    if sample_rate_hz is not None and abs(rec.sample_rate_hz - sample_rate_hz) > 1e-6 * rec.sample_rate_hz:
+        raise RecordingError(path, f"sample rate disagrees: the run file says "
+                                   f"{rec.sample_rate_hz:.9g} Hz, the argument {sample_rate_hz:.9g} Hz")
     return rec
 
 

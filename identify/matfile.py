@@ -128,7 +128,7 @@ class _V73:
         self.path = path
         try:
             self.f = h5py.File(path, "r")
-        except OSError as exc:
+        except (OSError, RuntimeError) as exc:  # RuntimeError: cut inside the superblock
             raise RecordingError(path, f"not a readable MAT v7.3 (HDF5) file ({exc})") from None
 
     def names(self):
@@ -150,12 +150,18 @@ class _V73:
             return None
         cls = obj.attrs.get("MATLAB_class", b"double")
         cls = cls.decode() if isinstance(cls, bytes) else str(cls)
+        if obj.dtype.names is not None and set(obj.dtype.names) == {"real", "imag"}:
+            raise RecordingError(self.path, f"variable {variable!r} is complex; expected real numbers")
         if cls in ("char", "cell", "struct", "function_handle") or obj.dtype.kind not in "fiub":
             raise RecordingError(self.path, f"variable {variable!r} is a MATLAB {cls}, not numbers")
         if obj.attrs.get("MATLAB_empty", 0):
             return np.zeros(0)
         # MATLAB writes column-major: an N-by-1 vector arrives as (1, N); fine once flattened.
-        return obj[()]
+        try:
+            return obj[()]
+        except (OSError, RuntimeError) as exc:  # a corrupt chunk
+            raise RecordingError(self.path, f"cannot read variable {variable!r} "
+                                            f"({' '.join(str(exc).split())}); the file is damaged") from None
 
     def close(self):
         self.f.close()

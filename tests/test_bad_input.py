@@ -367,3 +367,37 @@ def test_malformed_run_file_monitor_once(tmp_path, capsys, case):
     status, _, err = rigctl(["monitor", path, "--once", tmp_path / "frame.png"], capsys)
     assert_one_line(status, err, "bad.h5", *words)
     assert not (tmp_path / "frame.png").exists() and leftovers(tmp_path) == []
+
+
+# ---------------------------------------------------------------- MAT files
+
+def test_damaged_and_complex_mat_files(tmp_path, capsys):
+    import scipy.io
+
+    from test_matfile import _v73
+
+    n = 400
+    t = np.arange(n) / 200.0
+    good = {"t": t[:, None], "F": np.sin(2 * np.pi * 5 * t)[:, None],
+            "x": np.cos(2 * np.pi * 5 * t)[:, None]}
+    cmap = "time=t[s],force=F[N],displacement=x[m]"
+    p = tmp_path / "v73.mat"
+    _v73(p, good)
+    for size in (520, 1024, p.stat().st_size // 2):
+        cut = tmp_path / f"cut{size}.mat"
+        cut.write_bytes(p.read_bytes()[:size])
+        status, _, err = identify(["fit", cut, "--channels", cmap], capsys)
+        assert_one_line(status, err, cut.name)
+    c = tmp_path / "c73.mat"
+    _v73(c, good)
+    with h5py.File(c, "r+") as f:  # MATLAB stores a complex double as a (real, imag) compound
+        z = np.zeros((1, n), [("real", "<f8"), ("imag", "<f8")])
+        z["real"] = good["F"].T
+        del f["F"]
+        f.create_dataset("F", data=z).attrs["MATLAB_class"] = np.bytes_(b"double")
+    status, _, err = identify(["fit", c, "--channels", cmap], capsys)
+    assert_one_line(status, err, "c73.mat", "'F'", "complex")
+    v5 = tmp_path / "c5.mat"
+    scipy.io.savemat(v5, {"t": t, "F": good["F"][:, 0] + 1j, "x": good["x"][:, 0]})
+    status, _, err = identify(["fit", v5, "--channels", cmap], capsys)
+    assert_one_line(status, err, "c5.mat", "complex")
