@@ -401,3 +401,25 @@ def test_damaged_and_complex_mat_files(tmp_path, capsys):
     scipy.io.savemat(v5, {"t": t, "F": good["F"][:, 0] + 1j, "x": good["x"][:, 0]})
     status, _, err = identify(["fit", v5, "--channels", cmap], capsys)
     assert_one_line(status, err, "c5.mat", "complex")
+
+
+def test_no_runtime_warning_lines_before_the_message(tmp_path):
+    """Forcing at the Nyquist frequency makes numpy warn deep in the
+    analysis; a real process must still print only its one line."""
+    fs, n = 2000.0, 1200
+    t = np.arange(n) / fs
+    rng = np.random.default_rng(0)
+    from identify.recording import Recording
+    rec = Recording("x", fs, {"force": np.cos(np.pi * fs * t + 0.3) + 0.01 * rng.standard_normal(n),
+                              "displacement": 1e-3 * np.cos(np.pi * fs * t) + 1e-6 * rng.standard_normal(n)},
+                    arm_length_m=0.1)
+    path = tmp_path / "nyq.csv"
+    write_csv(rec, path)
+    for argv, status in ((["fit", path, "--bootstrap", "0"], 2), (["explain", path], None)):
+        p = subprocess.run([sys.executable, "-W", "always", "-m", "identify", *map(str, argv)],
+                           capture_output=True, text=True, timeout=120)
+        assert "Warning" not in p.stderr, p.stderr
+        if status == 2 or p.returncode == 2:
+            assert_one_line(p.returncode, p.stderr, "nyq.csv")
+        else:
+            assert p.returncode == 0 and p.stderr == "", p.stderr
