@@ -304,8 +304,8 @@ def read_csv(path, *, sample_rate_hz=None) -> Recording:
         rate = float(sample_rate_hz)
     else:
         raise RecordingError(path, "needs a time column or a '# sample_rate_hz: ...' metadata line")
-    if not isinstance(start, float):
-        raise RecordingError(path, f"metadata start_time_s {start!r} is not a number")
+    if not isinstance(start, float) or not math.isfinite(start):
+        raise RecordingError(path, f"metadata start_time_s {start!r} is not a finite number")
 
     complete = metadata.pop("complete", "true")
     if str(complete).lower() not in ("true", "false"):
