@@ -4,7 +4,6 @@ and a table of ways to damage it, each with a word its error must contain."""
 from __future__ import annotations
 
 import math
-import shutil
 
 import h5py
 import numpy as np
@@ -114,10 +113,8 @@ def _runs_as_dataset(f, g):
 
 
 def _dangling(f, g):
-    attrs = dict(g["channels/force"].attrs)
     del g["channels/force"]
     g["channels"]["force"] = h5py.SoftLink("/nowhere/force")
-    _ = attrs
 
 
 def _scalar_channel(f, g):
@@ -146,12 +143,6 @@ def _string_channel(f, g):
     _replace(g["channels"], "force", np.array([b"%g" % v for v in x]))
 
 
-def _int16_channel(f, g):
-    x = g["channels/force"][()]
-    _replace(g["channels"], "force", np.round(x * 1000).astype(np.int16))
-    g["channels/force"].attrs["units"] = "mN"
-
-
 def _scalar_counter(f, g):
     del g["sample_counter"]
     g["sample_counter"] = np.uint64(7)
@@ -160,23 +151,6 @@ def _scalar_counter(f, g):
 def _channels_as_dataset(f, g):
     del g["channels"]
     g["channels"] = np.arange(4.0)
-
-
-def _huge_sample(f, g):
-    x = g["channels/force"][()]
-    x[100] = 1e308
-    g["channels/force"][...] = x
-
-
-def _tiny_signals(f, g):
-    for name in ("force", "displacement", "acceleration"):
-        g[f"channels/{name}"][...] = g[f"channels/{name}"][()] * 1e-300
-
-
-def _extra_members(f, g):
-    g["channels"]["spare"] = np.arange(5.0)          # no quantity attribute
-    g["junk"] = np.arange(3)
-    f["runs"]["run001"].attrs["mystery"] = "x"
 
 
 def _no_channels_member(f, g):
