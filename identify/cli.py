@@ -4,9 +4,9 @@
     identify map RECORDING --out DIR
     identify explain RECORDING [--baseline hinge|linear|MODEL.json] [--json OUT] [--report DIR]
 
-Exit status: 0 done; 2 bad input (one line on stderr naming the file and the
-problem); 1 an unexpected internal error (one line; IDENTIFY_DEBUG=1 shows
-the traceback); 130 interrupted.
+Exit status: 0 done; 2 bad input or an unusable output path (one line on
+stderr naming the file and the problem); 1 an unexpected internal error, a
+bug (one line; IDENTIFY_DEBUG=1 shows the traceback); 130 interrupted.
 """
 
 from __future__ import annotations

@@ -24,8 +24,11 @@ flush, cut at a sample-counter break).  Output is written to a temporary
 name in the same folder and renamed, so a failure never leaves a partial
 file under the real name.
 
-Exit status: 0 written; 2 bad input (missing/not a run file, no such run or
-channel, no samples, unwritable output) with one line on stderr.
+An incomplete run is exported with a ``warning:`` line after the result.
+
+Exit status: 0 written; 2 bad input (missing/not a run file, a malformed
+member, no such run or channel, no samples, unwritable output) with one line
+on stderr.
 """
 
 from __future__ import annotations

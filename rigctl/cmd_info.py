@@ -29,8 +29,13 @@ NaN values are written as null.  ``state``: ``complete`` (clean end),
 ``closed-incomplete`` (the writer closed it but the run was aborted or had
 errors), ``open-or-crashed`` (no end mark: being written, or the writer died).
 
+A run with no end mark also gets ``"hint"``: run ``rigctl recover RUN.h5``
+once no writer has it open.
+
 Exit status: 0 the file was described (whatever the run's state); 2 the
-file is missing, not HDF5, not a run file, or has no such run.
+file is missing, not HDF5, truncated, not a run file, has no such run, or a
+member is not what the layout says (one line naming the member and what was
+expected; see identify.runfile's reading helpers).
 """
 
 from __future__ import annotations
