@@ -24,13 +24,15 @@ flush, cut at a sample-counter break).  Output is written to a temporary
 name in the same folder and renamed, so a failure never leaves a partial
 file under the real name.
 
-Exit status: 0 written; 2 bad input (missing/not a run file, no such run or
-channel, no samples, unwritable output) with one line on stderr.
+An incomplete run is exported with a ``warning:`` line after the result.
+
+Exit status: 0 written; 2 bad input (missing/not a run file, a malformed
+member, no such run or channel, no samples, unwritable output) with one line
+on stderr.
 """
 
 from __future__ import annotations
 
-import os
 from datetime import datetime
 from pathlib import Path
 
@@ -75,9 +77,7 @@ def uff_channels(path, run=None, channels=None):
     Every channel dataset of the run, cut to the consistent length that
     :func:`identify.runfile.read_run` finds; quantities it knows in SI.
     """
-    import h5py
-
-    from identify.runfile import read_run
+    from identify.runfile import _Reading, channel_datasets, read_run
     from identify.units import COLUMN_NAMES, conversion
 
     from .cmd_info import choose_run, open_run_file
@@ -86,10 +86,11 @@ def uff_channels(path, run=None, channels=None):
     run = rec.metadata.get("run", run)
     n = rec.n_samples
     out = []
-    with open_run_file(path) as f:
+    with open_run_file(path) as f, _Reading(path) as reading:
         run, _ = choose_run(f, path, run)
-        ch = f["runs"][run]["channels"]
-        names = [k for k, d in ch.items() if isinstance(d, h5py.Dataset)]
+        where = f"/runs/{run}"
+        ch = channel_datasets(f["runs"][run], Path(path), where)
+        names = list(ch)
         if channels is not None:
             unknown = [c for c in channels if c not in names]
             if unknown:
@@ -98,6 +99,7 @@ def uff_channels(path, run=None, channels=None):
             names = [c for c in channels]
         for name in names:
             d = ch[name]
+            reading.member = f"{where}/channels/{name}"
             quantity = _s(d.attrs.get("quantity", "")).strip().lower()
             units = _s(d.attrs.get("units", ""))
             x = np.asarray(d[:n], dtype=np.float64)
@@ -167,28 +169,10 @@ def uff_datasets(path, run=None, channels=None, binary=False) -> list[dict]:
     return sets
 
 
-def _tmp_for(out: Path) -> Path:
-    return out.with_name(f".{out.name}.tmp-{os.getpid()}")
-
-
 def _write_atomic(out, writer):
-    out = Path(out)
-    if out.is_dir():
-        raise _usage(f"{out}: is a directory")
-    if not out.parent.exists():
-        raise _usage(f"{out}: folder {out.parent} does not exist")
-    tmp = _tmp_for(out)
-    try:
-        writer(tmp)
-        os.replace(tmp, out)
-    except OSError as exc:
-        raise _usage(f"{out}: cannot write ({exc.strerror or exc})") from None
-    finally:
-        if tmp.exists():
-            try:
-                tmp.unlink()
-            except OSError:
-                pass
+    from identify.atomic import write_atomic
+
+    write_atomic(out, writer)
 
 
 def write_uff(path, out, run=None, channels=None, binary=False) -> int:
@@ -201,7 +185,13 @@ def write_uff(path, out, run=None, channels=None, binary=False) -> int:
         # 58b set written in "overwrite" mode.
         if tmp.exists():
             tmp.unlink()
-        pyuff.UFF(str(tmp)).write_sets(sets, mode="add")
+        open(tmp, "x").close()  # an unwritable folder: the OSError, not pyuff's bare Exception
+        try:
+            pyuff.UFF(str(tmp)).write_sets(sets, mode="add")
+        except OSError:
+            raise
+        except Exception as exc:  # pyuff wraps its failures in Exception
+            raise RecordingError(out, f"cannot write the UFF file ({exc})") from None
 
     _write_atomic(out, writer)
     return len(sets)
@@ -224,16 +214,45 @@ def run(args) -> int:
         channels = [c.strip() for c in args.channels.split(",") if c.strip()]
         if not args.uff:
             raise _usage("--channels applies to --uff only (the CSV holds the analysed channels)")
+    import warnings
+
     from .cmd_info import open_run_file
 
     try:
-        open_run_file(args.run_file).close()   # one clear line for a missing or foreign file
-        if args.uff:
-            k = write_uff(args.run_file, args.uff, args.run, channels, args.binary)
-            print(f"wrote {args.uff}: {k} UFF dataset(s) 58{'b' if args.binary else ''}")
-        if args.csv:
-            n = write_csv_export(args.run_file, args.csv, args.run)
-            print(f"wrote {args.csv}: {n} samples")
+        state = _run_state(args.run_file, args.run)  # one clear line for a missing or foreign file
+        with warnings.catch_warnings():
+            # A damaged file's numbers must give our one line, not numpy's.
+            warnings.simplefilter("ignore")
+            _export(args, channels)
     except RecordingError as exc:
         raise _usage(str(exc)) from None
+    if state is not None:
+        print(f"warning: {state}")
     return 0
+
+
+def _run_state(path, run):
+    """What to warn about an incomplete run (None for a complete one)."""
+    from identify.runfile import _Reading, choose_run, run_header
+
+    from .cmd_info import open_run_file, recover_hint
+
+    with open_run_file(path) as f, _Reading(path):
+        g, name, _ = choose_run(f, Path(path), run, hint="choose one with --run")
+        head = run_header(g, Path(path), f"/runs/{name}")
+    if head.complete:
+        return None
+    if head.n_samples is not None:
+        return (f"run {name!r} is INCOMPLETE (closed by the writer: aborted or ended with errors); "
+                f"its consistent samples were exported")
+    return (f"run {name!r} is INCOMPLETE (no end mark: still being written, or the writer died); "
+            f"its samples up to the last flush were exported; {recover_hint(path)}")
+
+
+def _export(args, channels):
+    if args.uff:
+        k = write_uff(args.run_file, args.uff, args.run, channels, args.binary)
+        print(f"wrote {args.uff}: {k} UFF dataset(s) 58{'b' if args.binary else ''}")
+    if args.csv:
+        n = write_csv_export(args.run_file, args.csv, args.run)
+        print(f"wrote {args.csv}: {n} samples")
