@@ -144,6 +144,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="OUT", help="write baseline, findings and final model as JSON")
     p.add_argument("--report", metavar="DIR", help="write the figures and a short summary")
     p.set_defaults(func=cmd_explain)
+    from .structure import synth_cli
+    p = sub.add_parser("synth", help=synth_cli.SYNTH_HELP)
+    synth_cli.add_arguments(p)
+    p.set_defaults(func=synth_cli.run)
+    p = sub.add_parser("plate-example", help=synth_cli.EXAMPLE_HELP)
+    synth_cli.add_example_arguments(p)
+    p.set_defaults(func=synth_cli.run_example)
     return ap
 
 

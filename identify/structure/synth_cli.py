@@ -1,0 +1,174 @@
+"""``identify synth`` and ``identify plate-example``.
+
+    identify synth ASSEMBLY.toml [--json OUT] [--compare-full] [--plots DIR] [--model-out REDUCED.npz]
+    identify plate-example [--modes-a 3] [--modes-b 7] [--json OUT] [--plots DIR] [--write-toml FILE]
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ModelError
+
+SYNTH_HELP = "Craig–Bampton reduction and coupling of substructures (Eqs. 4–26)"
+EXAMPLE_HELP = "the paper's plate example (Fig. 6): Table 2 reproduced beside the paper's"
+HELP = SYNTH_HELP
+
+MODEL_FORMAT = "finrig-reduced-model/1"
+
+
+def add_arguments(p):
+    p.add_argument("assembly", help="assembly file (.toml): substructures, interfaces, connections, springs")
+    p.add_argument("--json", metavar="OUT", help="write frequencies, modes used and reduced size as JSON")
+    p.add_argument("--compare-full", action="store_true",
+                   help="also solve the assembled full model: full_model_hz, error_percent, mac")
+    p.add_argument("--plots", metavar="DIR", help="write mode shapes over the mesh and the MAC image")
+    p.add_argument("--model-out", metavar="REDUCED.npz",
+                   help="write reduced M, K, recovery matrix T and DOF bookkeeping (docs/reduced_model.md)")
+
+
+def _atomic(path: Path, write):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    try:
+        write(tmp)
+        tmp.replace(path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _print_table(js, paper=None):
+    has_full = "full_model_hz" in js
+    if paper:
+        print("mode | paper: full Hz   CB Hz     err %  MAC   | ours: full Hz    CB Hz     err %   MAC")
+    elif has_full:
+        print("mode   full model Hz   Craig–Bampton Hz   error %     MAC")
+    else:
+        print("mode   Craig–Bampton Hz")
+    f = js["frequencies_hz"]
+    for i, v in enumerate(f):
+        if paper and i < len(paper):
+            pf = paper[i]
+            print(f"{i + 1:4d} | {pf[0]:13.3f} {pf[1]:9.3f} {pf[2]:8.3f} {pf[3]:6.3f} | "
+                  f"{js['full_model_hz'][i]:13.3f} {v:9.3f} {js['error_percent'][i]:8.3f} {js['mac'][i]:7.4f}")
+        elif paper:
+            continue
+        elif has_full and i < len(js["full_model_hz"]):
+            print(f"{i + 1:4d}   {js['full_model_hz'][i]:13.3f}   {v:16.3f}   {js['error_percent'][i]:7.3f}"
+                  f"   {js['mac'][i]:.4f}")
+        else:
+            print(f"{i + 1:4d}   {v:16.3f}")
+
+
+def _outputs(args, res, asm):
+    js = res["json"]
+    c = res["coupled"]
+    if args.json:
+        _atomic(Path(args.json), lambda p: p.write_text(json.dumps(js, indent=2) + "\n"))
+        print(f"wrote {args.json}")
+    if getattr(args, "model_out", None):
+        write_model(Path(args.model_out), c)
+        print(f"wrote {args.model_out}")
+    if args.plots:
+        from .coupling import recover
+        from .plots import mac_figure, mode_shapes_figure
+        d = Path(args.plots)
+        d.mkdir(parents=True, exist_ok=True)
+        p = mode_shapes_figure(c, recover(c), c.frequencies_hz(), d / "mode_shapes.png")
+        if p:
+            print(f"wrote {p}")
+        if "mac_matrix" in res:
+            print(f"wrote {mac_figure(res['mac_matrix'], d / 'mac.png')}")
+
+
+def write_model(path: Path, c):
+    """The reduced model file: see docs/reduced_model.md."""
+    from .coupling import recovery_matrix
+    T, g, offsets = recovery_matrix(c)
+    names = list(c.reduced)
+    n_phys = T.shape[0]
+    owner = np.full(n_phys, -1)
+    row = np.full(n_phys, -1)
+    node = np.full(n_phys, -1)
+    comp = np.full(n_phys, -1)
+    for s, name in enumerate(names):
+        sub = c.reduced[name].sub
+        gs = g[offsets[name]:offsets[name] + sub.n]
+        new = owner[gs] < 0
+        owner[gs[new]] = s
+        row[gs[new]] = np.flatnonzero(new)
+        if sub.dof_map is not None:
+            node[gs[new]] = sub.dof_map[new, 0]
+            comp[gs[new]] = sub.dof_map[new, 1]
+    cs = np.array([names.index(lab[0]) for lab in c.labels])
+    ck = np.array([0 if lab[1] == "mode" else 1 for lab in c.labels])
+    ci = np.array([lab[2] for lab in c.labels])
+    data = dict(format=np.array(MODEL_FORMAT), K=c.Kc, M=c.Mc, T=T, frequencies_hz=c.frequencies_hz(),
+                substructures=np.array(names), modes_used=np.array([c.reduced[n].n_modes for n in names]),
+                interface_dof=np.array([c.reduced[n].n_interface for n in names]),
+                coord_substructure=cs, coord_kind=ck, coord_index=ci,
+                dof_substructure=owner, dof_row=row, dof_node=node, dof_component=comp,
+                rigid_body_modes=np.array(c.n_rigid))
+
+    def w(p):
+        with open(p, "wb") as fh:
+            np.savez(fh, **data)
+    _atomic(path, w)
+
+
+def run(args) -> int:
+    from .assembly_file import read_assembly
+    from .synthesis import run as synth
+    asm, opts = read_assembly(args.assembly)
+    res = synth(asm, opts["n_frequencies"], args.compare_full)
+    js = res["json"]
+    print(f"{args.assembly}: {len(asm.parts)} substructures, modes used "
+          + ", ".join(f"{k} {v}" for k, v in js["modes_used"].items())
+          + f"; reduced size {js['reduced_size']}"
+          + (f"; {js['rigid_body_modes']} rigid-body modes" if js["rigid_body_modes"] else ""))
+    _print_table(js)
+    _outputs(args, res, asm)
+    return 0
+
+
+# ---------------------------------------------------------------- plate-example
+
+def add_example_arguments(p):
+    p.add_argument("--modes-a", type=int, default=3, help="fixed-interface modes of A (default 3, as the paper)")
+    p.add_argument("--modes-b", type=int, default=7, help="fixed-interface modes of B (default 7, as the paper)")
+    p.add_argument("--k-theta", type=float, default=3.0, help="torsional spring per hinge node [N·m/rad] (3)")
+    p.add_argument("--json", metavar="OUT", help="write the results as JSON")
+    p.add_argument("--plots", metavar="DIR", help="write mode shapes and the MAC image")
+    p.add_argument("--model-out", metavar="REDUCED.npz", help="write the reduced model")
+    p.add_argument("--write-toml", metavar="FILE", help="write the example's assembly file")
+
+
+def run_example(args) -> int:
+    import tomllib
+    from .assembly_file import parse_assembly
+    from .plate_example import PAPER_TABLE2, example_toml
+    from .synthesis import run as synth
+    if args.k_theta < 0:
+        raise ModelError("--k-theta", f"negative spring stiffness {args.k_theta:g}; expected k ≥ 0")
+    text = example_toml(args.modes_a, args.modes_b, args.k_theta)
+    asm, opts = parse_assembly(tomllib.loads(text), "plate-example", Path("."))
+    res = synth(asm, 10, compare_full=True)
+    js = res["json"]
+    js["paper_table2"] = {"full_model_hz": [r[0] for r in PAPER_TABLE2], "expanded_cb_hz": [r[1] for r in PAPER_TABLE2],
+                          "error_percent": [r[2] for r in PAPER_TABLE2], "mac": [r[3] for r in PAPER_TABLE2]}
+    print(f"plate example (paper's Fig. 6; geometry ours): K_theta = {args.k_theta:g} N·m/rad, "
+          f"modes A {args.modes_a}, B {args.modes_b}, reduced size {js['reduced_size']}, "
+          f"full model {js['full_model_dof']} DOF")
+    print("Left: the paper's Table 2 (MSC/NASTRAN full model, its expanded CB). "
+          "Right: ours (our full model solved directly, our expanded CB).")
+    _print_table(js, PAPER_TABLE2)
+    if args.write_toml:
+        _atomic(Path(args.write_toml), lambda p: p.write_text(text))
+        print(f"wrote {args.write_toml}")
+    _outputs(args, res, asm)
+    return 0
