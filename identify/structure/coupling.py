@@ -24,7 +24,10 @@ from .craig_bampton import CBReduced, reduce
 from .errors import ModelError
 from .model import ROTATIONS, TRANSLATIONS, Substructure, check_matrices
 
-#: an eigenvalue below this fraction of the largest counts as a rigid-body mode
+#: an eigenvalue below this fraction of the largest eigenvalue of the
+#: substructures' own reduced systems counts as a rigid-body mode (springs
+#: are left out of the scale: a very stiff one would otherwise make every
+#: soft mode look rigid)
 RIGID_TOL = 1e-10
 
 
@@ -208,15 +211,19 @@ def couple(asm: Assembly, reduced: dict) -> Coupled:
     return Coupled(asm, reduced, offsets, L, 0.5 * (Kc + Kc.T), 0.5 * (Mc + Mc.T), labels)
 
 
-def count_rigid(omega2: np.ndarray) -> int:
-    top = max(abs(omega2).max(), 1e-300)
-    return int(np.count_nonzero(omega2 < RIGID_TOL * top))
+def count_rigid(omega2: np.ndarray, scale: float) -> int:
+    return int(np.count_nonzero(omega2 < RIGID_TOL * max(scale, 1e-300)))
 
 
 def solve(c: Coupled) -> Coupled:
     """Coupled frequencies and mode shapes (dense, reduced size)."""
-    w2, Q = la.eigh(c.Kc, c.Mc)
-    c.n_rigid = count_rigid(w2)
+    # unit mass diagonal first: translations (m) and rotations (rad) differ
+    # by orders of magnitude, and a stiff spring would otherwise cost digits
+    d = 1.0 / np.sqrt(np.where(np.diag(c.Mc) > 0, np.diag(c.Mc), 1.0))
+    w2, Q = la.eigh(d[:, None] * c.Kc * d[None, :], d[:, None] * c.Mc * d[None, :])
+    Q = d[:, None] * Q
+    scale = max(la.eigh(r.Kr, r.Mr, eigvals_only=True).max() for r in c.reduced.values())
+    c.n_rigid = count_rigid(w2, scale)
     if c.n_rigid and not c.assembly.free:
         raise ModelError(c.assembly.source, f"the assembly is unrestrained ({c.n_rigid} rigid-body "
                                             "mode(s)) but fixed-base results were asked for: add boundary "
