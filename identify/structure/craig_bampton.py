@@ -93,6 +93,20 @@ def factorize_spd(A: sp.spmatrix, name: str, what: str):
     return lu
 
 
+#: right-hand sides per SuperLU solve call: on a 4830-DOF plate, 90 columns
+#: in one call took 3.0 s, in blocks of 4 0.23 s, one by one 0.44 s
+SOLVE_BLOCK = 4
+
+
+def _solve_columns(lu, B: sp.spmatrix) -> np.ndarray:
+    """K_RR⁻¹ B with the one factorisation, a few columns per call."""
+    B = sp.csc_matrix(B)
+    X = np.empty(B.shape)
+    for j in range(0, B.shape[1], SOLVE_BLOCK):
+        X[:, j:j + SOLVE_BLOCK] = lu.solve(np.asfortranarray(B[:, j:j + SOLVE_BLOCK].toarray()))
+    return X
+
+
 def interface_rows(sub: Substructure, refs) -> np.ndarray:
     rows = [sub.resolve(r) for r in refs]
     seen = {}
@@ -124,7 +138,7 @@ def reduce(sub: Substructure, interface, modes: int | None = None,
     lu = factorize_spd(KRR, sub.name, "K_RR (stiffness with the interface fixed)")
 
     # Eq. 6: every constraint mode from the same factors
-    Psi = -lu.solve(np.asarray(KRI.todense())) if I.size else np.zeros((R.size, 0))
+    Psi = -_solve_columns(lu, KRI) if I.size else np.zeros((R.size, 0))
 
     omega2, Phi = _fixed_interface_modes(KRR, MRR, lu, modes, cutoff_hz, sub.name)
 
