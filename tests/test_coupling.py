@@ -40,12 +40,14 @@ def test_stiff_hinge_springs_equal_rigid_coupling():
     for s in doc.pop("spring"):                                 # the same DOF tied rigidly instead
         doc["connection"].append({"a": s["a"], "b": s["b"]})
     rigid = synthesize(parse_assembly(doc, "rigid", Path("."))[0]).frequencies_hz()[:10]
-    f = {k: synthesize(_example(k=k)).frequencies_hz()[:10] for k in (1e5, 1e6)}
-    # a penalty spring converges as 1/k; past ~1e7 N·m/rad floating point costs more than
-    # the penalty gains, so the limit K_θ → ∞ is taken by Richardson extrapolation
-    limit = (1e6 * f[1e6] - 1e5 * f[1e5]) / (1e6 - 1e5)
+    f = {k: synthesize(_example(k=k)).frequencies_hz()[:10] for k in (1e4, 1e5, 1e6)}
+    # a penalty spring converges as 1/k; from ~1e6 N·m/rad on floating point costs about
+    # as much as the penalty gains, so the limit K_θ → ∞ is taken by Richardson extrapolation
+    limit = (1e5 * f[1e5] - 1e4 * f[1e4]) / (1e5 - 1e4)
     assert np.allclose(limit, rigid, rtol=1e-6, atol=0)
     assert np.allclose(f[1e6], rigid, rtol=1e-5, atol=0)
+    err = [np.abs(f[k] / rigid - 1).max() for k in (1e4, 1e5)]
+    assert 5 < err[0] / err[1] < 20                              # the 1/k convergence itself
     assert not np.allclose(synthesize(_example(k=3.0)).frequencies_hz()[:10], rigid, rtol=1e-2)
 
 

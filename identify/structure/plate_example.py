@@ -8,7 +8,7 @@ Ours, chosen so that the first mode is near the paper's 22.6 Hz:
 
 - substructure A: 0.10 m (chord, along the hinge) × 0.12 m, 3 mm thick,
   clamped along its root y = 0, 3 × 5 Quad4 elements;
-- substructure B: 0.10 m × 0.15 m, 1 mm thick, outboard of the hinge line
+- substructure B: 0.10 m × 0.148 m, 1 mm thick, outboard of the hinge line
   y = 0.12 m, 3 × 7 Quad4 elements;
 - the hinge line holds 4 nodes of each mesh (12 interface DOF each): w and
   θy tied rigidly, θx (the rotation about the hinge axis) joined through one
@@ -25,7 +25,7 @@ PAPER_TABLE2 = [
     (779.171, 834.379, 7.085, 0.916),
 ]
 
-CHORD, SPAN_A, SPAN_B = 0.10, 0.12, 0.15
+CHORD, SPAN_A, SPAN_B = 0.10, 0.12, 0.148
 THICK_A, THICK_B = 0.003, 0.001
 DIV_CHORD, DIV_A, DIV_B = 3, 5, 7
 FIRST_NODE_B = 1001
