@@ -126,3 +126,18 @@ modes = 4
     js = json.loads((tmp_path / "f.json").read_text())
     assert js["rigid_body_modes"] == 3 and js["frequencies_hz"][:3] == [0.0, 0.0, 0.0]
     assert abs(js["error_percent"][3]) < 1.0
+
+
+def test_same_substructure_as_op4_and_bdf_gives_the_same_result(tmp_path):
+    p = _write(tmp_path)
+    shutil.copy(FIX / "plate.op4", tmp_path)
+    shutil.copy(FIX / "plate.bdf", tmp_path)
+    assert main(["synth", str(p), "--json", str(tmp_path / "mtx.json")]) == 0
+    text = p.read_text().replace('mass = "plate_M.mtx"\nstiffness = "plate_K.mtx"\ndof_map = "plate_dofs.txt"\n'
+                                 'nodes = "plate_nodes.txt"', 'op4 = "plate.op4"\nbdf = "plate.bdf"')
+    assert "op4" in text
+    (tmp_path / "op4.toml").write_text(text)
+    assert main(["synth", str(tmp_path / "op4.toml"), "--json", str(tmp_path / "op4.json")]) == 0
+    a, b = (json.loads((tmp_path / f).read_text()) for f in ("mtx.json", "op4.json"))
+    assert np.allclose(a["frequencies_hz"], b["frequencies_hz"], rtol=1e-10)
+    assert a["reduced_size"] == b["reduced_size"]
