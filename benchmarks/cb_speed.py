@@ -40,11 +40,14 @@ def child(part, n, n_iface, modes):
     t = time.perf_counter()
     if part == "cb":
         from identify.structure.craig_bampton import reduce
-        r = reduce(sub, iface, modes=modes)
+        steps = {}
+        r = reduce(sub, iface, modes=modes, timings=steps)
         t_red = time.perf_counter() - t
+        t1 = time.perf_counter()
         w2 = la.eigh(r.Kr, r.Mr, eigvals_only=True)
+        t_solve = time.perf_counter() - t1
         f = np.sqrt(w2[:modes]) / 2 / np.pi
-        extra = {"t_reduce": t_red, "reduced_size": r.size}
+        extra = {"t_reduce": t_red, "t_coupled_solve": t_solve, "reduced_size": r.size, "steps": steps}
     else:
         w2 = spla.eigsh(sub.K, k=modes, M=sub.M, sigma=0.0, which="LM", return_eigenvectors=True)[0]
         f = np.sqrt(np.sort(w2)) / 2 / np.pi
@@ -71,13 +74,16 @@ def main():
         res[part] = json.loads(out.stdout.strip().splitlines()[-1])
     cb, full = res["cb"], res["full"]
     print(f"plate substructure: {cb['dof']} DOF, {3 * a.interface} interface DOF, {a.modes} modes")
-    print(f"CB reduction            {cb['t_reduce']:8.2f} s")
+    print(f"CB reduction            {cb['t_reduce']:8.2f} s   ("
+          + ", ".join(f"{k[:-2].replace('_', ' ')} {v:.1f} s" for k, v in cb["steps"].items()) + ")")
     print(f"CB reduction + solve    {cb['time_s']:8.2f} s   peak RSS {cb['peak_rss_mb']:8.0f} MB "
           f"(mesh alone {cb['rss_mesh_mb']:.0f} MB)   reduced size {cb['reduced_size']}")
     print(f"full eigsh, {a.modes} modes    {full['time_s']:8.2f} s   peak RSS {full['peak_rss_mb']:8.0f} MB "
           f"(mesh alone {full['rss_mesh_mb']:.0f} MB)")
     print(f"ratio full / (CB + solve): time {full['time_s'] / cb['time_s']:.2f}×, "
           f"peak memory {full['peak_rss_mb'] / cb['peak_rss_mb']:.2f}×")
+    print(f"re-solving the reduced model (e.g. a new hinge stiffness): {cb['t_coupled_solve'] * 1e3:.0f} ms, "
+          f"{full['time_s'] / cb['t_coupled_solve']:.0f}× faster than a new full eigsh")
     print(f"first mode: CB {cb['f1']:.4f} Hz, full {full['f1']:.4f} Hz; 10th: CB {cb['f10']:.3f}, full {full['f10']:.3f}")
 
 

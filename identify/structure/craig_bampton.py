@@ -119,8 +119,19 @@ def interface_rows(sub: Substructure, refs) -> np.ndarray:
 
 
 def reduce(sub: Substructure, interface, modes: int | None = None,
-           cutoff_hz: float | None = None) -> CBReduced:
-    """Craig–Bampton reduction: ``modes`` fixed-interface modes, or all below ``cutoff_hz``."""
+           cutoff_hz: float | None = None, timings: dict | None = None) -> CBReduced:
+    """Craig–Bampton reduction: ``modes`` fixed-interface modes, or all below ``cutoff_hz``.
+
+    ``timings``, if given, receives the wall time of each step (benchmarks).
+    """
+    import time
+    clock = [time.perf_counter()]
+
+    def lap(key):
+        if timings is not None:
+            now = time.perf_counter()
+            timings[key] = now - clock[0]
+            clock[0] = now
     if (modes is None) == (cutoff_hz is None):
         raise ModelError(sub.name, "give exactly one of modes (a count) or cutoff_hz (Hz)")
     if modes is not None and (isinstance(modes, bool) or not isinstance(modes, (int, np.integer)) or modes < 0):
@@ -135,12 +146,16 @@ def reduce(sub: Substructure, interface, modes: int | None = None,
     Kc, Mc = K.tocsc(), M.tocsc()
     KRR, MRR = Kc[R][:, R].tocsc(), Mc[R][:, R].tocsc()
     KRI, MRI = Kc[R][:, I], Mc[R][:, I]
+    lap("checks_s")
     lu = factorize_spd(KRR, sub.name, "K_RR (stiffness with the interface fixed)")
+    lap("factorisation_s")
 
     # Eq. 6: every constraint mode from the same factors
     Psi = -_solve_columns(lu, KRI) if I.size else np.zeros((R.size, 0))
 
+    lap("constraint_modes_s")
     omega2, Phi = _fixed_interface_modes(KRR, MRR, lu, modes, cutoff_hz, sub.name)
+    lap("normal_modes_s")
 
     # Eq. 9, dense only in the reduced size
     MRR_Psi = MRR @ Psi
@@ -156,6 +171,7 @@ def reduce(sub: Substructure, interface, modes: int | None = None,
     Kr[m:, m:] = kII
     Mr, Kr = 0.5 * (Mr + Mr.T), 0.5 * (Kr + Kr.T)
     _check_reduced(sub.name, Kr, Mr, m)
+    lap("reduced_matrices_s")
     return CBReduced(sub, I, R, Phi, Psi, omega2, Mr, Kr)
 
 
