@@ -144,13 +144,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="OUT", help="write baseline, findings and final model as JSON")
     p.add_argument("--report", metavar="DIR", help="write the figures and a short summary")
     p.set_defaults(func=cmd_explain)
-    from .structure import synth_cli
-    p = sub.add_parser("synth", help=synth_cli.SYNTH_HELP)
-    synth_cli.add_arguments(p)
-    p.set_defaults(func=synth_cli.run)
-    p = sub.add_parser("plate-example", help=synth_cli.EXAMPLE_HELP)
-    synth_cli.add_example_arguments(p)
-    p.set_defaults(func=synth_cli.run_example)
+    from .structure.synth_cli import COMMANDS
+    for name, c in COMMANDS.items():
+        p = sub.add_parser(name, help=c.HELP)
+        c.add_arguments(p)
+        p.set_defaults(func=c.run)
     return ap
 
 

@@ -14,9 +14,11 @@ import numpy as np
 
 from .errors import ModelError
 
-SYNTH_HELP = "Craig–Bampton reduction and coupling of substructures (Eqs. 4–26)"
+from dataclasses import dataclass
+from typing import Callable
+
+HELP = "Craig–Bampton reduction and coupling of substructures (Eqs. 4–26)"
 EXAMPLE_HELP = "the paper's plate example (Fig. 6): Table 2 reproduced beside the paper's"
-HELP = SYNTH_HELP
 
 MODEL_FORMAT = "finrig-reduced-model/1"
 
@@ -172,3 +174,17 @@ def run_example(args) -> int:
         print(f"wrote {args.write_toml}")
     _outputs(args, res, asm)
     return 0
+
+
+@dataclass(frozen=True)
+class Command:
+    HELP: str
+    add_arguments: Callable
+    run: Callable
+
+
+#: the commands this module gives ``identify`` (registered in identify/cli.py)
+COMMANDS = {
+    "synth": Command(HELP, add_arguments, run),
+    "plate-example": Command(EXAMPLE_HELP, add_example_arguments, run_example),
+}
