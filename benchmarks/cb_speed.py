@@ -7,10 +7,16 @@ Each side runs in its own subprocess so that its peak resident memory
 (ru_maxrss, which includes the mesh both sides build) is its own. Prints
 time, peak memory and the ratios; 'reduction + coupled solve' is the CB
 reduction plus the dense eigensolution of the reduced system.
+
+Both sides run with one BLAS thread (OPENBLAS_NUM_THREADS=1, override with
+--blas-threads): on this shared 2-core machine OpenBLAS's threads spin
+against the other jobs, and a 350×350 eigh took 8.3 s with 2 threads
+against 0.024 s with 1.
 """
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -63,6 +69,7 @@ def main():
     ap.add_argument("--n", type=int, default=184, help="mesh divisions per side (184 → 101,568 DOF)")
     ap.add_argument("--interface", type=int, default=100, help="interface nodes (× 3 DOF)")
     ap.add_argument("--modes", type=int, default=50)
+    ap.add_argument("--blas-threads", default="1")
     ap.add_argument("--child")
     a = ap.parse_args()
     if a.child:
@@ -70,10 +77,12 @@ def main():
     res = {}
     for part in ("cb", "full"):
         out = subprocess.run([sys.executable, __file__, "--child", part, "--n", str(a.n), "--interface",
-                              str(a.interface), "--modes", str(a.modes)], capture_output=True, text=True, check=True)
+                              str(a.interface), "--modes", str(a.modes)], capture_output=True, text=True, check=True,
+                             env=dict(os.environ, OPENBLAS_NUM_THREADS=a.blas_threads, OMP_NUM_THREADS=a.blas_threads))
         res[part] = json.loads(out.stdout.strip().splitlines()[-1])
     cb, full = res["cb"], res["full"]
-    print(f"plate substructure: {cb['dof']} DOF, {3 * a.interface} interface DOF, {a.modes} modes")
+    print(f"plate substructure: {cb['dof']} DOF, {3 * a.interface} interface DOF, {a.modes} modes, "
+          f"{a.blas_threads} BLAS thread(s), load average {os.getloadavg()[0]:.1f}")
     print(f"CB reduction            {cb['t_reduce']:8.2f} s   ("
           + ", ".join(f"{k[:-2].replace('_', ' ')} {v:.1f} s" for k, v in cb["steps"].items()) + ")")
     print(f"CB reduction + solve    {cb['time_s']:8.2f} s   peak RSS {cb['peak_rss_mb']:8.0f} MB "

@@ -159,10 +159,10 @@ def reduce(sub: Substructure, interface, modes: int | None = None,
 
     # Eq. 9, dense only in the reduced size
     MRR_Psi = MRR @ Psi
-    MRI_d = np.asarray(MRI.todense())
+    MRI_Psi = np.asarray(MRI.T @ Psi)          # M_RI is sparse: never densify the n_R × n_I block
     mRR = Phi.T @ (MRR @ Phi)
-    mRI = Phi.T @ (MRR_Psi + MRI_d)
-    mII = Psi.T @ MRR_Psi + Psi.T @ MRI_d + MRI_d.T @ Psi + np.asarray(Mc[I][:, I].todense())
+    mRI = Phi.T @ MRR_Psi + np.asarray(MRI.T @ Phi).T
+    mII = Psi.T @ MRR_Psi + MRI_Psi + MRI_Psi.T + np.asarray(Mc[I][:, I].todense())
     kII = np.asarray(Kc[I][:, I].todense()) + np.asarray(KRI.T @ Psi)
     m = Phi.shape[1]
     Mr = np.block([[mRR, mRI], [mRI.T, mII]])

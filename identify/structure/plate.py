@@ -173,18 +173,25 @@ def build_plate(spec: PlateSpec, name="plate", first_node_id=1) -> Substructure:
         el.update_KC0(Kr, Kc, Kv, prop)
         el.update_M(Mr, Mc, Mv, prop)
     N = DOF * nn
-    K = sp.coo_matrix((Kv, (Kr, Kc)), shape=(N, N)).tocsr()
-    M = sp.coo_matrix((Mv, (Mr, Mc)), shape=(N, N)).tocsr()
     bend = np.concatenate([DOF * np.arange(nn) + (c - 1) for c in KEPT])
     bend.sort()
-    memb = np.setdiff1d(np.arange(N), bend)
+    K = sp.coo_matrix((Kv, (Kr, Kc)), shape=(N, N)).tocsr()
+    del Kr, Kc, Kv                      # the element arrays are the memory peak of a big mesh
     # the left-out block must not couple to bending, or leaving it out would change the model
-    cpl = abs(K[bend][:, memb]).max() if memb.size else 0.0
-    if cpl > 1e-9 * abs(K).max():
+    is_bend = np.zeros(N, bool)
+    is_bend[bend] = True
+    Kb = K[bend]
+    cpl = abs(Kb[:, ~is_bend]).max() if (~is_bend).any() else 0.0
+    if cpl > 1e-9 * abs(K.data).max():
         raise ModelError(name, f"plate membrane–bending coupling {cpl:.3g} is not negligible")
+    K = Kb[:, bend].tocsr()
+    del Kb
+    M = sp.coo_matrix((Mv, (Mr, Mc)), shape=(N, N)).tocsr()
+    del Mr, Mc, Mv
+    M = M[bend][:, bend].tocsr()
     node_ids = np.arange(first_node_id, first_node_id + nn)
     dof_map = np.column_stack([node_ids[bend // DOF], bend % DOF + 1])
-    sub = Substructure(name, K[bend][:, bend].tocsr(), M[bend][:, bend].tocsr(), dof_map, node_ids,
+    sub = Substructure(name, K, M, dof_map, node_ids,
                        np.column_stack([xy, np.zeros(nn)]), [tuple(node_ids[e]) for e in elems], NOTE)
     fixed_nodes = set()
     for seg in spec.clamp:
