@@ -93,9 +93,11 @@ def factorize_spd(A: sp.spmatrix, name: str, what: str):
     return lu
 
 
-#: right-hand sides per SuperLU solve call: on a 4830-DOF plate, 90 columns
-#: in one call took 3.0 s, in blocks of 4 0.23 s, one by one 0.44 s
-SOLVE_BLOCK = 4
+#: right-hand sides per SuperLU solve call. Measured on a 30,300-DOF plate
+#: (180 columns, one BLAS thread): 1 per call 9.9 s, 4: 2.9 s, 16: 2.1 s,
+#: all at once 2.0 s; with multi-threaded OpenBLAS on a loaded machine large
+#: blocks were slower again, so a middle size
+SOLVE_BLOCK = 16
 
 
 def _solve_columns(lu, B: sp.spmatrix) -> np.ndarray:
