@@ -76,7 +76,7 @@ def mac_figure(M: np.ndarray, path: Path, xlabel="Craig–Bampton mode", ylabel=
                         color="k" if M[i, j] > 0.6 else "w")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.set_title("MAC")
+    ax.set_title("MAC over all physical DOF")
     fig.colorbar(im, ax=ax)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
