@@ -116,8 +116,20 @@ def check_matrices(name: str, K, M) -> tuple[sp.csr_matrix, sp.csr_matrix]:
         if np.any(d < 0):
             i = int(np.argmin(d))
             raise ModelError(name, f"{what} matrix is indefinite: diagonal entry {i} is {d[i]:.3g} < 0")
-    # symmetrise exactly so that eigsh sees a symmetric operator
-    return ((K + K.T) * 0.5).tocsr(), ((M + M.T) * 0.5).tocsr()
+    return _symmetrised(K), _symmetrised(M)
+
+
+def _symmetrised(A: sp.csr_matrix) -> sp.csr_matrix:
+    """(A + Aᵀ)/2 with A's sparsity pattern kept, explicit zeros included.
+
+    ``A + A.T`` drops entries that sum to zero; on a pyfe3d plate that broke
+    the node-block pattern, and SuperLU's ordering of K_RR then took 4.5×
+    longer (20 s against 4.5 s at 10^5 DOF).
+    """
+    C = A.tocoo()
+    out = sp.coo_matrix((np.concatenate([C.data, C.data]) * 0.5,
+                         (np.concatenate([C.row, C.col]), np.concatenate([C.col, C.row]))), shape=A.shape)
+    return out.tocsr()
 
 
 def _worst_entry(A) -> tuple[int, int]:
