@@ -35,13 +35,20 @@ from .blocks import Block
 from .drivers import RigError
 from .level import (LevelNotReachable, SineLevelController, SweepTracker, db, rms, tone,
                     whole_cycles)
-from .safety import (EXIT_FAULT, EXIT_INTERNAL, EXIT_INTERRUPT, EXIT_LEVEL, EXIT_LIMIT,
-                     EXIT_OK, EXIT_STREAM, INTERRUPT_RAMP_S, LIMIT_RAMP_S, Shutdown, Watchdog)
+from .safety import (DRIVE_OFF_DEADLINE_S, EXIT_FAULT, EXIT_INTERNAL, EXIT_INTERRUPT,
+                     EXIT_LEVEL, EXIT_LIMIT, EXIT_OK, EXIT_STREAM, INTERRUPT_RAMP_S, LIMIT_RAMP_S,
+                     SIGNAL_RAMP_S, SIGNAL_STATUS, Shutdown, Watchdog, stall_deadline_s)
 from .stream import RunWriter, StreamError
 
-__all__ = ["Conditioner", "Acquisition", "Engine", "Aborted", "MONITOR_PERIOD_S"]
+__all__ = ["Conditioner", "Acquisition", "Engine", "Aborted", "MONITOR_PERIOD_S", "limit_view"]
 
 MONITOR_PERIOD_S = 0.1
+#: How often the stall watch looks at the acquisition's last block [s].
+STALL_POLL_S = 0.005
+#: Reply margin of a FETC? beyond the block's own duration [s]: the stall
+#: watch, not this timeout, detects a digitizer that stopped; a short one
+#: just frees the acquisition thread soon after.
+FETCH_MARGIN_S = 0.3
 #: Ring buffer of conditioned samples the controller reads [s].
 RING_S = 20.0
 #: Steps of an amplitude ramp (one per block): switching on, off and level steps.
@@ -129,6 +136,28 @@ def _lagrange4(y, t, last):
             - (u + 1) * u * (u - 2) / 2 * y1 + (u + 1) * u * (u - 1) / 6 * y2)
 
 
+def limit_view(labels, sensors, conditioner, blk):
+    """What the watchdog checks in one digitizer block, and the conditioned block.
+
+    Returns ``(data, overload, si_first, si)``: ``data`` maps every channel
+    to its samples in SI units -- DC-coupled inputs straight from the block
+    (volts / sensitivity, no look-ahead wait), AC-coupled ones (force,
+    acceleration) from the conditioner, whose inverse of the AC coupling
+    gives the true level -- ``overload`` the block's flags by channel, and
+    ``(si_first, si)`` the conditioner's output to record.  ``rigctl run``
+    and ``rigctl check`` both go through here, so both check every limit on
+    every channel."""
+    volts = np.asarray(blk.data, dtype=np.float64)
+    ovl = {labels[i]: bool(blk.overload[ch]) for i, ch in enumerate(blk.channels)}
+    data = {l: volts[:, i] / sensors[l].sensitivity for i, l in enumerate(labels)
+            if sensors[l].coupling == "DC"}
+    si_first, si = conditioner.push(int(blk.first_sample), volts)
+    for i, l in enumerate(labels):
+        if sensors[l].coupling == "AC" and len(si):
+            data[l] = si[:, i]
+    return data, ovl, si_first, si
+
+
 class Ring:
     """The last ``capacity`` conditioned samples of every channel."""
 
@@ -174,13 +203,21 @@ class Acquisition(threading.Thread):
         self.started_evt = threading.Event()
         self.error: BaseException | None = None
         self.blocks = 0
+        #: time.monotonic() of the last block received (the stall watch reads it)
+        self.last_block_t = time.monotonic()
 
     def run(self):
         e = self.e
         dig = e.rig.digitizer
         try:
+            dig.FETCH_MARGIN_S = FETCH_MARGIN_S
+        except Exception:
+            pass
+        self.last_block_t = time.monotonic()
+        try:
             while not self.stop_flag.is_set():
-                blk = dig.fetch()
+                blk = dig.fetch(e.block)
+                self.last_block_t = time.monotonic()
                 self._handle(blk)
                 if blk.end:
                     break
@@ -206,15 +243,8 @@ class Acquisition(threading.Thread):
             raise RuntimeError(f"digitizer channels changed: {labels} != {e.labels}")
         self.blocks += 1
         # Watchdog first, on the block as it arrived (SI, before alignment).
-        volts = np.asarray(blk.data, dtype=np.float64)
-        ovl = {e.labels[i]: bool(blk.overload[ch]) for i, ch in enumerate(blk.channels)}
-        quick = {l: volts[:, i] / e.sensors[l].sensitivity for i, l in enumerate(e.labels)
-                 if e.sensors[l].coupling == "DC"}
         first = int(blk.first_sample)
-        si_first, si = e.conditioner.push(first, volts)
-        for i, l in enumerate(e.labels):
-            if e.sensors[l].coupling == "AC" and len(si):
-                quick[l] = si[:, i]
+        quick, ovl, si_first, si = limit_view(e.labels, e.sensors, e.conditioner, blk)
         broken = e.watchdog.check_block(quick, ovl)
         self.next_counter = blk.next_sample
         if broken and not e.shutdown.tripped:
@@ -271,7 +301,7 @@ class Engine:
         self.fs = float(fs)
         self.block = int(block)
         self.out_path = out_path
-        self.print = printer or (lambda s: print(s, flush=True))
+        self._printer = printer or (lambda s: print(s, flush=True))
         self.labels = [l for l, _ in sorted(rig.channel_map.items(), key=lambda kv: kv[1])]
         self.sensors = rig.sensors
         self.conditioner = Conditioner(self.labels, self.sensors, self.fs, ac_corner_hz)
@@ -291,6 +321,16 @@ class Engine:
         self.max_drive_vpp = min(10.0, 0.95 * 2.0 * float(plan.limits.drive_voltage_v))
         self._gen_lock = threading.Lock()
         self.monitor_stop = threading.Event()
+        self.stall_deadline_s = stall_deadline_s(self.block, self.fs)
+        # trips are timed on the monotonic clock, run-file events on the wall clock
+        self._mono_to_wall = time.time() - time.monotonic()
+
+    def print(self, text):
+        # a closed terminal (SIGHUP, dropped SSH) must not stop the shutdown
+        try:
+            self._printer(text)
+        except (OSError, ValueError):
+            pass
 
     # ------------------------------------------------------------ helpers
 
@@ -322,16 +362,57 @@ class Engine:
         except Exception:
             pass
 
-    def trip(self, kind, message, status, *, ramp_s):
+    def event_at(self, kind, message, t_mono):
+        """Record an event stamped at ``t_mono`` (time.monotonic()), not when queued."""
+        w = self.writer
+        if w is None:
+            return
+        try:
+            from . import stream
+            code, control = getattr(stream, "_EVENT", None), getattr(w, "_control", None)
+            if code is not None and control is not None and math.isfinite(t_mono):
+                w._check_open()
+                control((code, str(kind), str(message), None, t_mono + self._mono_to_wall))
+                return
+        except Exception:
+            pass
+        self.event(kind, message)
+
+    def trip(self, kind, message, status, *, ramp_s, t_detect=None):
+        """Stop the run: make the rig safe and record the detection, each
+        shutdown step and the latency (module docstring of rigctl.safety)."""
+        t_detect = time.monotonic() if t_detect is None else t_detect
+        t = self.shutdown.request(kind, message, status, ramp_s=ramp_s, t_detect=t_detect)
+        ev_kind = kind if kind != "internal" else "error"
+        if t.t_detect != t_detect or t.message != message:
+            # a later trip: the run is already stopping; still on record
+            if kind != "interrupt":
+                self.event_at(ev_kind, f"{message} (while stopping after {t.kind})", t_detect)
+            return t
         if self.t_detect is None:
-            self.t_detect = time.monotonic()
-        first = not self.shutdown.tripped
-        t = self.shutdown.request(kind, message, status, ramp_s=ramp_s)
-        if first:
-            self.drive_vpp = 0.0
-            self.event(kind if kind != "internal" else "error", message)
-            self.event("output_off", "; ".join(self.shutdown.actions)[:250])
+            self.t_detect = t.t_detect
+        self.drive_vpp = 0.0
+        self.event_at(ev_kind, message, t.t_detect)
+        self.record_shutdown(t.steps, t.t_detect, f"{kind} detected")
         return t
+
+    def record_shutdown(self, steps, t0, why):
+        """One ``shutdown_step`` event per step (at its completion) and an
+        ``output_off`` event at the moment the drive was off, with the latency."""
+        for st in steps:
+            self.event_at("shutdown_step", st.text(t0), st.t_done)
+        done = [st for st in steps if st.ok and st.what in ("generator output off",
+                                                             "amplifier disabled")]
+        summary = "; ".join(st.text(t0) for st in steps)
+        if done:
+            t_off = min(st.t_done for st in done)
+            lat = t_off - t0
+            verdict = "within" if lat <= DRIVE_OFF_DEADLINE_S else "OVER"
+            self.event_at("output_off", f"drive off {1e3 * lat:.1f} ms after {why} ({verdict} "
+                          f"{1e3 * DRIVE_OFF_DEADLINE_S:.0f} ms): {summary}", t_off)
+        else:
+            self.event_at("output_off", f"drive NOT confirmed off after {why}: {summary}",
+                          time.monotonic())
 
     def _stream_error(self, message):
         # called in the writer thread: trip from another thread (the trip
@@ -339,8 +420,8 @@ class Engine:
         threading.Thread(target=self.trip, args=("stream", message, EXIT_STREAM),
                          kwargs={"ramp_s": LIMIT_RAMP_S}, daemon=True).start()
 
-    def fault(self, message):
-        return self.trip("fault", message, EXIT_FAULT, ramp_s=None)
+    def fault(self, message, t_detect=None):
+        return self.trip("fault", message, EXIT_FAULT, ramp_s=None, t_detect=t_detect)
 
     def check(self):
         if self.shutdown.tripped:
@@ -425,24 +506,47 @@ class Engine:
     # ------------------------------------------------------------ monitor thread
 
     def _monitor(self):
+        """Poll the amplifier and the laser head; once more after the stop is
+        asked for, so an instrument that stops answering at the very end of
+        the plan is caught before the exit status is decided."""
         amp, laser = self.rig.amplifier, self.rig.laser
-        while not self.monitor_stop.wait(MONITOR_PERIOD_S):
+        while True:
+            last = self.monitor_stop.wait(MONITOR_PERIOD_S)
             if self.shutdown.tripped:
                 return
+            name = None
             try:
                 if amp is not None:
+                    name = "amplifier"
                     st = amp.status()
                     if st.fault:
                         self.fault(f"amplifier tripped: {st.fault}")
                         return
                 if laser is not None:
+                    name = "laser"
                     s = laser.status()
                     if s != "OK":
                         self.fault(f"laser head status {s}")
                         return
             except RigError as exc:
-                if not self.shutdown.tripped:
-                    self.fault(f"{'amplifier' if amp is not None else 'laser'}: {exc}")
+                self.fault(f"{name}: {exc}")
+                return
+            if last:
+                return
+
+    def _stall_watch(self):
+        """No new digitizer block within the stall deadline is a fault: the
+        limits cannot be checked without samples (the fetch itself may hang
+        for its whole timeout)."""
+        acq = self.acq
+        while not self.monitor_stop.wait(STALL_POLL_S):
+            if self.shutdown.tripped or acq.stop_flag.is_set() or not acq.is_alive():
+                return
+            now = time.monotonic()
+            quiet = now - acq.last_block_t
+            if quiet > self.stall_deadline_s:
+                self.fault(f"digitizer: no new samples for {1e3 * quiet:.0f} ms (deadline "
+                           f"{1e3 * self.stall_deadline_s:.0f} ms)", t_detect=now)
                 return
 
     # ------------------------------------------------------------ the run
@@ -453,6 +557,45 @@ class Engine:
 
         rig, plan = self.rig, self.plan
         meta = metadata or {}
+        in_main = threading.current_thread() is threading.main_thread()
+        old_handlers = {}
+
+        def on_signal(signum, frame):
+            t_sig = time.monotonic()
+            self.interrupts += 1
+            name = signal.Signals(signum).name
+            if self.interrupts == 1:
+                if signum == signal.SIGINT:
+                    self.print("# Ctrl-C: ramping down and finishing the file "
+                               "(Ctrl-C again: output off now)")
+                    args = ("interrupt", "interrupted by the operator", EXIT_INTERRUPT)
+                    ramp = INTERRUPT_RAMP_S
+                else:
+                    self.print(f"# {name}: ramping down, output off, finishing the file")
+                    args = ("interrupt", f"{name}: terminated by a signal", SIGNAL_STATUS[signum])
+                    ramp = SIGNAL_RAMP_S
+                threading.Thread(target=self.trip, args=args,
+                                 kwargs={"ramp_s": ramp, "t_detect": t_sig}, daemon=True).start()
+            else:
+                what = "second Ctrl-C" if signum == signal.SIGINT else f"{name} while stopping"
+                self.print(f"# {what}: output off now")
+                n0 = len(self.shutdown.steps)
+                self.shutdown.make_safe(ramp_s=None)
+                self.event_at("interrupt", f"{what}: output off at once", t_sig)
+                self.record_shutdown(self.shutdown.steps[n0:], t_sig, what)
+
+        if in_main:
+            # installed first: from here on a signal can only stop the run safely
+            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+                old_handlers[sig] = signal.signal(sig, on_signal)
+        try:
+            return self._run(meta)
+        finally:
+            for sig, h in old_handlers.items():
+                signal.signal(sig, h)
+
+    def _run(self, meta) -> int:
+        rig, plan = self.rig, self.plan
         self.writer = RunWriter(self.out_path, self.channel_specs(), sample_rate_hz=self.fs,
                                 plan=plan.to_dict(), instruments=meta.get("instruments"),
                                 sensors=meta.get("sensors"), arm_length_m=plan.arm_length_m,
@@ -471,6 +614,8 @@ class Engine:
         self.acq.started_evt.wait(10)
         mon = threading.Thread(target=self._monitor, name="monitor", daemon=True)
         mon.start()
+        stall = threading.Thread(target=self._stall_watch, name="stall-watch", daemon=True)
+        stall.start()
 
         done = threading.Event()
         outcome = {}
@@ -489,33 +634,31 @@ class Engine:
             finally:
                 done.set()
 
-        def on_sigint(signum, frame):
-            self.interrupts += 1
-            if self.interrupts == 1:
-                self.print("# Ctrl-C: ramping down and finishing the file (Ctrl-C again: output off now)")
-                threading.Thread(target=self.trip, args=("interrupt", "interrupted by the operator",
-                                                         EXIT_INTERRUPT),
-                                 kwargs={"ramp_s": INTERRUPT_RAMP_S}, daemon=True).start()
-            else:
-                self.print("# second Ctrl-C: output off now")
-                self.shutdown.make_safe(ramp_s=None)
-                self.event("interrupt", "second Ctrl-C: output off at once")
-
-        in_main = threading.current_thread() is threading.main_thread()
-        old = signal.signal(signal.SIGINT, on_sigint) if in_main else None
         try:
             th = threading.Thread(target=worker, name="plan", daemon=True)
             th.start()
-            while not done.wait(0.1):
+            # short waits: the main thread runs the signal handlers
+            while not done.wait(0.02):
                 pass
             # finishing: output off (also after a clean end), stop acquiring
             if not self.shutdown.tripped:
+                t0 = time.monotonic()
+                n0 = len(self.shutdown.steps)
                 self.shutdown.make_safe(ramp_s=None)
-                self.event("output_off", "end of plan: " + "; ".join(self.shutdown.actions)[:200])
+                self.record_shutdown(self.shutdown.steps[n0:], t0, "end of plan")
+                failed = self.shutdown.failed_steps()
+                if failed:
+                    self.fault("; ".join(f"{st.what.split()[0]}: did not answer at the end of "
+                                         f"the plan: {st.detail}" for st in failed))
             else:
                 self.shutdown.done.wait(5)
         finally:
+            # the monitor polls once more, so a fault at the very end is not lost
             self.monitor_stop.set()
+            mon.join(5)
+            stall.join(1)
+            if self.shutdown.tripped:
+                self.shutdown.done.wait(5)
             self._stop_acquisition()
             complete = not self.shutdown.tripped
             status = EXIT_OK if complete else self.shutdown.trip.status
@@ -528,8 +671,6 @@ class Engine:
             except Exception as exc:
                 self.print(f"# closing the run file failed: {exc}")
                 status = status or EXIT_STREAM
-            if old is not None:
-                signal.signal(signal.SIGINT, old)
         self.status = status
         return status
 

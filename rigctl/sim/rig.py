@@ -277,6 +277,7 @@ class SimGenerator(ScpiDevice):
                     noise_bandwidth_hz=min(self.noise_bw, fmax) if self.func == "NOIS" else None)
 
     def _push(self):
+        self.rig.note_drive_state()
         kw = self.drive_settings()
         key = repr(sorted(kw.items()))
         if key == self._pushed:
@@ -811,6 +812,12 @@ class SimulatedRig:
         self._stop_event = threading.Event()
         self.lag_warned = False
         self.started = False
+        #: drive-state transitions as the instruments themselves hold them:
+        #: (time.monotonic(), time.time(), generator output on, amplifier enabled).
+        #: time.monotonic() is the system-wide CLOCK_MONOTONIC, comparable
+        #: with another process's on the same machine.
+        self.state_log: list[tuple[float, float, bool, bool]] = []
+        self._state_lock = threading.Lock()
 
         if faults and all(isinstance(v, InstrumentFaults) for v in faults.values()):
             fcfg = {n: faults.get(n, InstrumentFaults()) for n in INSTRUMENTS}
@@ -850,6 +857,39 @@ class SimulatedRig:
         self.generator.reset()
         with self.amplifier.lock:
             self.amplifier._apply()
+
+    def note_drive_state(self) -> None:
+        """Append to :attr:`state_log` if the drive state changed."""
+        g = bool(getattr(getattr(self, "generator", None), "output", False))
+        a = bool(getattr(getattr(self, "amplifier", None), "enabled", False))
+        with self._state_lock:
+            if not self.state_log or self.state_log[-1][2:] != (g, a):
+                self.state_log.append((time.monotonic(), time.time(), g, a))
+
+    def drive_off_since(self, t0: float):
+        """First time.monotonic() at or after ``t0`` when the generator output
+        was off or the amplifier disabled (and the one each became so), or None."""
+        with self._state_lock:
+            log_ = list(self.state_log)
+        out = {"drive": None, "generator": None, "amplifier": None}
+        state = None
+        for t, _, g, a in log_:
+            if t < t0:
+                state = (g, a)
+                continue
+            if out["generator"] is None and not g:
+                out["generator"] = t
+            if out["amplifier"] is None and not a:
+                out["amplifier"] = t
+        if state is not None:
+            # already off at t0
+            if not state[0]:
+                out["generator"] = t0
+            if not state[1]:
+                out["amplifier"] = t0
+        ts = [t for t in (out["generator"], out["amplifier"]) if t is not None]
+        out["drive"] = min(ts) if ts else None
+        return out
 
     # -- clock -------------------------------------------------------------
     @property

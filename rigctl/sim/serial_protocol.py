@@ -188,6 +188,9 @@ class AmplifierProtocol(LineProtocol):
     def _apply(self) -> None:
         with self.rig.lock:
             self.rig.physics.set_amplifier(bool(self.enabled), float(self.gain))
+        note = getattr(self.rig, "note_drive_state", None)
+        if note is not None:
+            note()
 
     def trip(self, fault: str) -> None:
         """Latch a fault and switch the output off (fault injection)."""
@@ -283,6 +286,9 @@ class AmplifierProtocol(LineProtocol):
             with self.rig.lock:
                 self.rig.physics.reset_amplifier_fault()
                 self.rig.physics.set_amplifier(False, float(self.gain))
+            note = getattr(self.rig, "note_drive_state", None)
+            if note is not None:
+                note()
             st = self._physics_state()
             if st.get("fault"):
                 return self._err(4, f"FAULT PERSISTS {FAULT_NAMES.get(st['fault'], 'NONE')}")
