@@ -43,6 +43,10 @@ from .stream import RunWriter, StreamError
 __all__ = ["Conditioner", "Acquisition", "Engine", "Aborted", "MONITOR_PERIOD_S", "limit_view"]
 
 MONITOR_PERIOD_S = 0.1
+#: Reply timeout of the monitor's polls [s]: a healthy instrument answers a
+#: status query in a few ms (the serial ones in < 20 ms), so an instrument
+#: silent this long is taken as hung.
+POLL_TIMEOUT_S = 0.5
 #: How often the stall watch looks at the acquisition's last block [s].
 STALL_POLL_S = 0.005
 #: Reply margin of a FETC? beyond the block's own duration [s]: the stall
@@ -277,6 +281,24 @@ class Acquisition(threading.Thread):
         self._emit(first, si, {})
 
 
+def _with_timeout(dev, timeout_s, fn):
+    """``fn(dev)`` with the device's reply timeout shortened for this transaction."""
+    lock = getattr(dev, "_lock", None)
+    adapter = getattr(dev, "adapter", None)
+    if lock is None or adapter is None:
+        return fn(dev)
+    with lock:
+        old = adapter.timeout_s
+        adapter.timeout_s = min(old, timeout_s)
+        try:
+            return fn(dev)
+        finally:
+            try:
+                adapter.timeout_s = old
+            except Exception:
+                pass
+
+
 # --------------------------------------------------------------------- engine
 
 @dataclass
@@ -403,16 +425,16 @@ class Engine:
             self.event_at("shutdown_step", st.text(t0), st.t_done)
         done = [st for st in steps if st.ok and st.what in ("generator output off",
                                                              "amplifier disabled")]
-        summary = "; ".join(st.text(t0) for st in steps)
         if done:
-            t_off = min(st.t_done for st in done)
-            lat = t_off - t0
+            first = min(done, key=lambda st: st.t_done)
+            lat = first.t_done - t0
             verdict = "within" if lat <= DRIVE_OFF_DEADLINE_S else "OVER"
             self.event_at("output_off", f"drive off {1e3 * lat:.1f} ms after {why} ({verdict} "
-                          f"{1e3 * DRIVE_OFF_DEADLINE_S:.0f} ms): {summary}", t_off)
+                          f"{1e3 * DRIVE_OFF_DEADLINE_S:.0f} ms): {first.text(t0)}; "
+                          f"{len(steps)} shutdown step(s)", first.t_done)
         else:
-            self.event_at("output_off", f"drive NOT confirmed off after {why}: {summary}",
-                          time.monotonic())
+            self.event_at("output_off", f"drive NOT confirmed off after {why}: "
+                          + "; ".join(st.text(t0) for st in steps), time.monotonic())
 
     def _stream_error(self, message):
         # called in the writer thread: trip from another thread (the trip
@@ -506,33 +528,42 @@ class Engine:
     # ------------------------------------------------------------ monitor thread
 
     def _monitor(self):
-        """Poll the amplifier and the laser head; once more after the stop is
-        asked for, so an instrument that stops answering at the very end of
-        the plan is caught before the exit status is decided."""
-        amp, laser = self.rig.amplifier, self.rig.laser
+        """Poll the amplifier (latched fault), the laser head (status) and the
+        generator (a heartbeat: it may have nothing to do during a dwell, and
+        a hung generator must not go unnoticed), each with a short reply
+        timeout; once more after the stop is asked for, so an instrument that
+        stops answering at the very end of the plan is caught before the exit
+        status is decided."""
+        rig = self.rig
+        polls = [("amplifier", rig.amplifier, self._poll_amplifier),
+                 ("laser", rig.laser, self._poll_laser),
+                 ("generator", rig.generator, lambda g: g.wait_complete())]
         while True:
             last = self.monitor_stop.wait(MONITOR_PERIOD_S)
-            if self.shutdown.tripped:
-                return
-            name = None
-            try:
-                if amp is not None:
-                    name = "amplifier"
-                    st = amp.status()
-                    if st.fault:
-                        self.fault(f"amplifier tripped: {st.fault}")
-                        return
-                if laser is not None:
-                    name = "laser"
-                    s = laser.status()
-                    if s != "OK":
-                        self.fault(f"laser head status {s}")
-                        return
-            except RigError as exc:
-                self.fault(f"{name}: {exc}")
-                return
+            for name, dev, poll in polls:
+                if self.shutdown.tripped:
+                    return
+                if dev is None:
+                    continue
+                try:
+                    problem = _with_timeout(dev, POLL_TIMEOUT_S, poll)
+                except RigError as exc:
+                    problem = f"{name}: {exc}"
+                if problem:
+                    self.fault(problem)
+                    return
             if last:
                 return
+
+    @staticmethod
+    def _poll_amplifier(amp):
+        st = amp.status()
+        return f"amplifier tripped: {st.fault}" if st.fault else None
+
+    @staticmethod
+    def _poll_laser(laser):
+        s = laser.status()
+        return f"laser head status {s}" if s != "OK" else None
 
     def _stall_watch(self):
         """No new digitizer block within the stall deadline is a fault: the

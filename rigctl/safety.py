@@ -251,10 +251,10 @@ class Shutdown:
         """``driver.<method>()`` on its own connection, if free, with a short
         timeout.  Returns an error text, or None when done."""
         if getattr(driver, "_stale", False):
-            return "its last transaction timed out or was garbled"
+            return "not tried: its last transaction timed out or was garbled"
         lock = getattr(driver, "_lock", None)
         if lock is not None and not lock.acquire(timeout=LOCK_WAIT_S):
-            return "busy in another transaction (no reply)"
+            return "not tried: another thread waits on it for a reply"
         try:
             adapter = getattr(driver, "adapter", None)
             old = getattr(adapter, "timeout_s", None)

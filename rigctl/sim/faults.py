@@ -18,6 +18,11 @@ instrument accepts is normalised – or the first word of a serial command,
 ``no_reply_after``     int N: every message after the first N is swallowed
                        (the instrument hangs) …
 ``no_reply_count``     … for this many messages (0 = for ever)
+``no_reply_scope``     ``"instrument"`` (default: the whole instrument
+                       hangs, every connection) or ``"connection"``
+                       (only connections open when the fault was set hang;
+                       a new connection is answered: a LAN stack stuck on
+                       one socket; a serial line is one connection)
 ``drop_on``            list of commands: the connection is dropped when one
                        arrives (every time)
 ``drop_after``         int N: the connection is dropped when message N+1
@@ -74,6 +79,7 @@ class InstrumentFaults:
     no_reply_on: list = field(default_factory=list)
     no_reply_after: int | None = None
     no_reply_count: int = 0
+    no_reply_scope: str = "instrument"
     drop_on: list = field(default_factory=list)
     drop_after: int | None = None
     drop_mode: str = "reset"
@@ -92,7 +98,7 @@ class InstrumentFaults:
     alarm: bool = False
 
 
-GENERIC_KEYS = ("no_reply_on", "no_reply_after", "no_reply_count", "drop_on", "drop_after",
+GENERIC_KEYS = ("no_reply_on", "no_reply_after", "no_reply_count", "no_reply_scope", "drop_on", "drop_after",
                 "drop_mode", "garble_on", "garble_after", "error_on")
 SPECIFIC_KEYS = {
     "generator": (),
@@ -120,6 +126,11 @@ def _check_type(where: str, key: str, value):
                 for k, v in value.items()):
             raise FaultConfigError(f"{where}.{key} must be a table of command = error code")
         return dict(value)
+    if key == "no_reply_scope":
+        if value not in ("instrument", "connection"):
+            raise FaultConfigError(f"{where}.{key} must be \"instrument\" or \"connection\", "
+                                   f"got {value!r}")
+        return value
     if key == "drop_mode":
         if value not in ("reset", "close"):
             raise FaultConfigError(f"{where}.{key} must be \"reset\" or \"close\", got {value!r}")
@@ -191,6 +202,7 @@ class FaultPlan:
         self.messages = 0
         self.swallowed = 0
         self.drops = 0
+        self.connections = 0
         self.configure(faults or InstrumentFaults())
 
     def _names(self, items) -> set[str]:
@@ -220,6 +232,7 @@ class FaultPlan:
             self._drop_done = False
             self._garble_done = False
             self._base = self.messages   # "after N" counts from (re)configuration
+            self._conn_base = self.connections   # newer connections: not hung (scope)
 
     def update(self, **keys) -> None:
         self.configure(faults_for(self.instrument, keys, base=_copy(self.faults)))
@@ -227,8 +240,15 @@ class FaultPlan:
     def clear(self) -> None:
         self.configure(InstrumentFaults())
 
-    def on_message(self, commands: list[str]) -> Action:
-        """Decide what happens to a message whose canonical commands are given."""
+    def new_connection(self) -> int:
+        """Number a new connection (for ``no_reply_scope = "connection"``)."""
+        with self._lock:
+            self.connections += 1
+            return self.connections
+
+    def on_message(self, commands: list[str], connection: int | None = None) -> Action:
+        """Decide what happens to a message whose canonical commands are given
+        (``connection``: the number :meth:`new_connection` gave)."""
         f = self.faults
         with self._lock:
             self.messages += 1
@@ -245,7 +265,9 @@ class FaultPlan:
                 return act
             if names & self.no_reply_on:
                 act.no_reply = True
-            if f.no_reply_after is not None and n > f.no_reply_after:
+            newer = (f.no_reply_scope == "connection" and connection is not None
+                     and connection > self._conn_base)
+            if f.no_reply_after is not None and n > f.no_reply_after and not newer:
                 if f.no_reply_count == 0 or n <= f.no_reply_after + f.no_reply_count:
                     act.no_reply = True
             if act.no_reply:

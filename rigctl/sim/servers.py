@@ -58,6 +58,7 @@ class _Handler(socketserver.BaseRequestHandler):
         sock: socket.socket = self.request
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         owner._register(sock)
+        conn = owner.faults.new_connection()
         buf = bytearray()
         discarding = False
         try:
@@ -84,7 +85,7 @@ class _Handler(socketserver.BaseRequestHandler):
                     if discarding:
                         discarding = False
                         continue
-                    if not owner._process(sock, line):
+                    if not owner._process(sock, line, conn):
                         return
                 if len(buf) > owner.device.MAX_MESSAGE:
                     owner.device.push_error(-363, "message too long")
@@ -179,10 +180,10 @@ class ScpiTcpServer:
         with self._conns_lock:
             self._conns.discard(sock)
 
-    def _process(self, sock: socket.socket, line: bytes) -> bool:
+    def _process(self, sock: socket.socket, line: bytes, conn: int | None = None) -> bool:
         """Handle one message; False when the connection must end."""
         line = line.rstrip(b"\r")
-        act: Action = self.faults.on_message(self.device.canonical_headers(line))
+        act: Action = self.faults.on_message(self.device.canonical_headers(line), conn)
         if act.drop:
             log.info("simulated %s: dropping the connection (fault)", self.name)
             _abort(sock, self.faults.faults.drop_mode)
