@@ -2,7 +2,11 @@
 
 1. connect to every configured instrument and print its identity;
 2. read the error queues of the SCPI instruments (an error pending fails);
-   amplifier: no latched fault; laser head: status OK;
+   amplifier: no latched fault; laser head: status OK; the generator's
+   power-on state is output off (``OUTP?`` after ``*RST`` reads 0): after a
+   crash, SIGKILL or power loss nothing in this program runs, and the
+   generator coming back up must not drive (the hardware interlock is the
+   last line);
 3. configure the digitizer as for the run and record 0.5 s at rest (drive
    off): every input must be free of overload, its bias away from the rails,
    its noise floor below the sensor's limit, and each sensor must show a
@@ -17,22 +21,30 @@
    accelerometer); force leading displacement by −30° … +95° (below the
    fin's resonance the hinge is a spring with friction, which adds lead up
    to 90° at small levels: a reversed force sensor, near 180°, fails);
-   the abort limits of the plan hold throughout.
+   the abort limits of the plan hold throughout: every block goes through
+   the run's own conversion (:func:`rigctl.engine.limit_view`: AC-coupled
+   force and acceleration through the inverse of the AC coupling) and the
+   run's watchdog, on every channel.
 
 Prints one line per test (``ok`` / ``FAIL: reason``) and a verdict.  Exit
 status: 0 all passed; 4 something failed (the reasons are printed); 2 bad
-usage or plan.
+usage or plan; SIGINT, SIGTERM, SIGHUP: ramp down, output off, amplifier
+disabled, exit 130, 143, 129.
 """
 
 from __future__ import annotations
 
 import math
+import signal
+import threading
+import time
 
 import numpy as np
 
 from .level import tone, whole_cycles
 from .plans import PlanError, load_plan
-from .safety import EXIT_FAULT, EXIT_OK, Shutdown, Watchdog
+from .safety import (EXIT_FAULT, EXIT_OK, INTERRUPT_RAMP_S, SIGNAL_RAMP_S, SIGNAL_STATUS,
+                     Shutdown, Watchdog)
 
 SENSORS = ("force", "displacement", "acceleration")
 
@@ -72,11 +84,53 @@ class _Report:
             self.fail(what, reason or detail)
 
 
-def _acquire(dig, n, labels, fs, watchdog, on_block=None):
+class Stopped(Exception):
+    """A signal stopped the check (the rig was made safe)."""
+
+
+class _Stopper:
+    """SIGINT / SIGTERM / SIGHUP during a check: make the rig safe from a
+    thread at once (ramp down, output off, amplifier disabled), and stop
+    the check at its next step."""
+
+    def __init__(self, rig):
+        self.shutdown = Shutdown(rig, drive_vpp=lambda: self.drive_vpp)
+        self.drive_vpp = 0.0
+        self.signum = None
+        self.thread = None
+
+    def __call__(self, signum, frame):
+        if self.signum is not None:           # a second signal: off at once
+            self.shutdown.make_safe(ramp_s=None)
+            return
+        self.signum = signum
+        ramp = INTERRUPT_RAMP_S if signum == signal.SIGINT else SIGNAL_RAMP_S
+        name = signal.Signals(signum).name
+        self.thread = threading.Thread(target=self.shutdown.request,
+                                       args=("interrupt", f"{name} during the check", 0),
+                                       kwargs={"ramp_s": ramp, "t_detect": time.monotonic()},
+                                       daemon=True)
+        self.thread.start()
+
+    def check(self):
+        """Raise :class:`Stopped` if a signal came (after re-asserting the
+        safe state, in case a command raced the shutdown)."""
+        if self.signum is None:
+            return
+        if self.thread is not None:
+            self.thread.join(5)
+        self.shutdown.make_safe(ramp_s=None)
+        raise Stopped(signal.Signals(self.signum).name)
+
+
+
+def _acquire(dig, n, labels, fs, watchdog, on_block=None, stopper=None):
     """n samples of every input (volts) from the running acquisition."""
     parts, ovl = [], {l: False for l in labels}
     got = 0
     while got < n:
+        if stopper is not None:
+            stopper.check()
         blk = dig.fetch()
         parts.append(np.asarray(blk.data, dtype=np.float64))
         for i, ch in enumerate(blk.channels):
@@ -109,16 +163,31 @@ def run(args) -> int:
         raise UsageError(f"--drive {args.drive:g} Vpp: outside 1 mVpp .. the drive limit")
     rig = connect(args, plan)
     rep = _Report()
+    stopper = _Stopper(rig)
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in SIGNAL_STATUS:
+            old[sig] = signal.signal(sig, stopper)
     try:
-        _check(rig, plan, f, float(args.drive), rep)
+        _check(rig, plan, f, float(args.drive), rep, stopper)
+    except Stopped as exc:
+        rep.fail("check stopped", f"{exc}: ramped down, output off, amplifier disabled")
     except Exception as exc:       # a driver fault in the middle of a step
         rep.fail("check aborted", f"{type(exc).__name__}: {exc}")
     finally:
         try:
+            if stopper.thread is not None:
+                stopper.thread.join(5)
             Shutdown(rig).make_safe()
         except Exception:
             pass
         rig.close()
+        for sig, h in old.items():
+            signal.signal(sig, h)
+    if stopper.signum is not None:
+        print(f"check stopped by {signal.Signals(stopper.signum).name}: "
+              + "; ".join(stopper.shutdown.actions), flush=True)
+        return SIGNAL_STATUS[stopper.signum]
     if rep.failures:
         print(f"check FAILED ({len(rep.failures)} problem(s)): " + "; ".join(rep.failures))
         return EXIT_FAULT
@@ -126,8 +195,11 @@ def run(args) -> int:
     return EXIT_OK
 
 
-def _check(rig, plan, f, drive_vpp, rep: _Report):
-    from .rig_setup import block_size_for
+def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
+    from .engine import Conditioner, limit_view
+    from .rig_setup import AC_CORNER_HZ, block_size_for
+
+    stopper = stopper or _Stopper(rig)
 
     problems = rig.connect(required=("generator", "digitizer", "amplifier"))
     for name, idn in rig.identities.items():
@@ -149,6 +221,14 @@ def _check(rig, plan, f, drive_vpp, rep: _Report):
     if rig.laser is not None:
         s = rig.laser.status()
         rep.test("laser head status", s == "OK", s, f"status {s}")
+    gen = rig.generator
+    gen.reset()
+    on = gen.output
+    gen.output_off()
+    rep.test("generator power-on state", not on,
+             "output off after *RST (after a crash or power loss the interlock is the last line)",
+             "output ON after *RST: set the generator's power-on state to output off")
+    stopper.check()
 
     fs = float(plan.sample_rate_hz)
     block = block_size_for(fs)
@@ -162,7 +242,7 @@ def _check(rig, plan, f, drive_vpp, rep: _Report):
     watchdog = Watchdog(plan.limits)
     dig.start()
     n_rest = int(0.5 * fs)
-    x, ovl = _acquire(dig, n_rest + block, labels, fs, watchdog)
+    x, ovl = _acquire(dig, n_rest + block, labels, fs, watchdog, stopper=stopper)
     x = x[block:]          # skip the first block (inputs settling)
     noise = {}
     for i, l in enumerate(labels):
@@ -195,34 +275,51 @@ def _check(rig, plan, f, drive_vpp, rep: _Report):
         return
 
     # ---- loop check
-    gen = rig.generator
     broken = []
+    # the run's conversion: the AC-coupled force and acceleration are checked
+    # at their true level, through the inverse of the AC coupling
+    cond = Conditioner(labels, sens, fs, AC_CORNER_HZ)
 
     def on_block(v, blk):
-        data = {l: v[:, i] / sens[l].sensitivity for i, l in enumerate(labels)
-                if sens[l].coupling == "DC"}
-        b = watchdog.check_block(data, {labels[i]: bool(blk.overload[ch])
-                                        for i, ch in enumerate(blk.channels)})
+        data, ovl_, _, _ = limit_view(labels, sens, cond, blk)
+        b = watchdog.check_block(data, ovl_)
         if b and not broken:
             broken.append(b)
+            stopper.drive_vpp = 0.0
             Shutdown(rig).make_safe()
+            raise _LimitBroken(b)
 
-    if amp is not None:
-        amp.enable()
-    gen.configure_sine(f, 1e-3)
-    gen.output_on()
-    steps = 10
-    for k in range(1, steps + 1):
-        gen.amplitude = max(1e-3, drive_vpp * k / steps)
-        _acquire(dig, block, labels, fs, watchdog, on_block)
-    settle = int(max(0.3 * fs, 5 * fs / f))
-    n_meas = whole_cycles(int(max(0.5 * fs, 10 * fs / f)), fs, f, 2)
-    _acquire(dig, settle, labels, fs, watchdog, on_block)
-    y, ovl = _acquire(dig, n_meas, labels, fs, watchdog, on_block)
-    for k in range(steps - 1, 0, -1):
-        gen.amplitude = max(1e-3, drive_vpp * k / steps)
-        _acquire(dig, block, labels, fs, watchdog, on_block)
+    def acquire(n):
+        return _acquire(dig, n, labels, fs, watchdog, on_block, stopper)
+
+    def amplitude(vpp):
+        gen.amplitude = vpp
+        stopper.drive_vpp = vpp
+        stopper.check()
+
+    try:
+        if amp is not None:
+            amp.enable()
+            stopper.check()
+        gen.configure_sine(f, 1e-3)
+        stopper.drive_vpp = 1e-3
+        gen.output_on()
+        stopper.check()
+        steps = 10
+        for k in range(1, steps + 1):
+            amplitude(max(1e-3, drive_vpp * k / steps))
+            acquire(block)
+        settle = int(max(0.3 * fs, 5 * fs / f))
+        n_meas = whole_cycles(int(max(0.5 * fs, 10 * fs / f)), fs, f, 2)
+        acquire(settle)
+        y, ovl = acquire(n_meas)
+        for k in range(steps - 1, 0, -1):
+            amplitude(max(1e-3, drive_vpp * k / steps))
+            acquire(block)
+    except _LimitBroken:
+        pass
     gen.output_off()
+    stopper.drive_vpp = 0.0
     if amp is not None:
         amp.disable()
     if broken:
@@ -272,6 +369,10 @@ def _check(rig, plan, f, drive_vpp, rep: _Report):
                  f"{d:+.0f}° between force and displacement: expected a spring with friction "
                  f"(-30° .. +95°); "
                  f"is the force sensor reversed?")
+
+
+class _LimitBroken(Exception):
+    pass
 
 
 def _deg(zz) -> float:

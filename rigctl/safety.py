@@ -82,9 +82,9 @@ SIGNAL_STATUS = {int(signal.SIGINT): EXIT_INTERRUPT, int(signal.SIGHUP): EXIT_HA
 LIMIT_RAMP_S = 0.04
 #: Ramp-down time after the first Ctrl-C [s].
 INTERRUPT_RAMP_S = 0.5
-#: Ramp-down time after SIGTERM / SIGHUP [s]: as short as after a broken
+#: Ramp-down time after SIGTERM / SIGHUP [s]: shorter than after a broken
 #: limit, because a SIGKILL may follow (and nobody may be watching).
-SIGNAL_RAMP_S = LIMIT_RAMP_S
+SIGNAL_RAMP_S = 0.025
 #: Shortest digitizer stall deadline [s] (see :func:`stall_deadline_s`).
 STALL_MIN_S = 0.25
 
