@@ -189,3 +189,15 @@ def test_hang_at_the_end_of_the_plan_is_still_a_fault(tmp_path, instrument):
     assert not complete
     assert any(k == "fault" and m.startswith(f"{instrument}:") for _, k, m in events), events
     assert not sim.generator.output
+
+
+def test_digitizer_connection_closed_by_fin_within_the_stall_deadline(tmp_path):
+    # an orderly close (FIN) mid-dwell used to leave the drive on for ~10 s
+    status, eng, sim, out, t_hang, lines = run_with_hang(
+        tmp_path, "digitizer", keys={"drop_after": 0, "drop_mode": "close"})
+    assert status == EXIT_FAULT
+    assert eng.shutdown.trip.message.startswith("digitizer:"), eng.shutdown.trip
+    assert t_hang < eng.t_detect < t_hang + eng.stall_deadline_s + SLACK_S
+    seen = sim_drive_off(sim, eng)
+    assert seen["drive"] - eng.t_detect < 0.100
+    check_trip_record(out, eng, text="digitizer")
