@@ -4,16 +4,22 @@ Threads
 -------
 * **acquisition** (:class:`Acquisition`): fetches digitizer blocks without
   pause, converts them to SI and conditions them (:class:`Conditioner`),
-  checks EVERY block against the abort limits (:class:`~rigctl.safety.Watchdog`)
-  and trips the shutdown at once on a broken limit, then hands the block to
-  the run-file writer and to a ring buffer the controller reads.
-* **monitor**: polls the amplifier (latched fault) and the laser head
-  (out of range / alarm) every ``MONITOR_PERIOD_S``.
+  checks EVERY block against the abort limits (:class:`~rigctl.safety.Watchdog`,
+  through :func:`limit_view`, which ``rigctl check`` uses too) and trips
+  the shutdown at once on a broken limit, then hands the block to the
+  run-file writer and to a ring buffer the controller reads.
+* **stall watch**: no new block within
+  :func:`~rigctl.safety.stall_deadline_s` is a digitizer fault (a hung
+  ``FETC?`` would otherwise block for its whole timeout, blind).
+* **monitor**: polls the amplifier (latched fault), the laser head (out of
+  range / alarm) and the generator (heartbeat) every ``MONITOR_PERIOD_S``
+  with a ``POLL_TIMEOUT_S`` reply timeout, and once more after the plan.
 * **plan** (:meth:`Engine.run_plan`, in a worker thread): sets the
   generator, waits on the acquisition's sample counter (so ``--fast`` and
   real time behave alike), runs level control, marks segments.
-* the main thread only waits, and handles Ctrl-C (once: ramp down and
-  finish; twice: output off at once).
+* the main thread only waits, and handles the signals: Ctrl-C (once: ramp
+  down and finish; twice: output off at once), SIGTERM and SIGHUP (as the
+  first Ctrl-C, with a short ramp; exit 143 / 129).
 
 A driver exception in any thread trips the shutdown as an instrument
 fault.  Whatever happened, the file is closed (complete only after a clean
@@ -421,20 +427,23 @@ class Engine:
     def record_shutdown(self, steps, t0, why):
         """One ``shutdown_step`` event per step (at its completion) and an
         ``output_off`` event at the moment the drive was off, with the latency."""
-        for st in steps:
-            self.event_at("shutdown_step", st.text(t0), st.t_done)
+        rows = [(st.t_done, "shutdown_step", st.text(t0)) for st in steps]
         done = [st for st in steps if st.ok and st.what in ("generator output off",
                                                              "amplifier disabled")]
         if done:
             first = min(done, key=lambda st: st.t_done)
             lat = first.t_done - t0
             verdict = "within" if lat <= DRIVE_OFF_DEADLINE_S else "OVER"
-            self.event_at("output_off", f"drive off {1e3 * lat:.1f} ms after {why} ({verdict} "
-                          f"{1e3 * DRIVE_OFF_DEADLINE_S:.0f} ms): {first.text(t0)}; "
-                          f"{len(steps)} shutdown step(s)", first.t_done)
+            rows.append((first.t_done, "output_off",
+                         f"drive off {1e3 * lat:.1f} ms after {why} ({verdict} "
+                         f"{1e3 * DRIVE_OFF_DEADLINE_S:.0f} ms): {first.text(t0)}; "
+                         f"{len(steps)} shutdown step(s)"))
         else:
-            self.event_at("output_off", f"drive NOT confirmed off after {why}: "
-                          + "; ".join(st.text(t0) for st in steps), time.monotonic())
+            rows.append((time.monotonic(), "output_off", f"drive NOT confirmed off after {why}: "
+                         + "; ".join(st.text(t0) for st in steps)))
+        # in time order (the two instruments were told in parallel)
+        for t, kind, msg in sorted(rows, key=lambda r: r[0]):
+            self.event_at(kind, msg, t)
 
     def _stream_error(self, message):
         # called in the writer thread: trip from another thread (the trip

@@ -24,11 +24,18 @@ Watchdog
 Shutdown (:class:`Shutdown`)
     The first trip wins (later ones are only logged).  A broken limit or a
     first Ctrl-C ramps the generator amplitude down (limits: in
-    ``LIMIT_RAMP_S``; Ctrl-C: ``INTERRUPT_RAMP_S``), then switches the
-    generator output off and disables the amplifier.  An instrument fault
-    or a second Ctrl-C switches the output off at once.  Every step goes
-    to whichever instrument still answers: a failure of one never stops
-    the others from being told.
+    ``LIMIT_RAMP_S``; Ctrl-C: ``INTERRUPT_RAMP_S``; SIGTERM / SIGHUP:
+    ``SIGNAL_RAMP_S``), then switches the generator output off and
+    disables the amplifier.  An instrument fault or a second Ctrl-C
+    switches the output off at once.  The generator and the amplifier are
+    told in parallel, each first on its own connection (short reply
+    timeout ``OFF_TIMEOUT_S``; not at all if another thread is stuck in a
+    transaction with it or its last one timed out), then from a second, new
+    connection: a hung instrument never delays the other one, and either
+    one off stops the drive.  Every attempt is a :class:`Step` with its
+    completion time; :attr:`Trip.t_detect` and the steps let the run file
+    show the latency from detection to drive off (promised:
+    ``DRIVE_OFF_DEADLINE_S``).
 
 Exit statuses of ``rigctl run`` (and ``check``) are :data:`EXIT`.
 """
