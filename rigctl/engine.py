@@ -55,6 +55,8 @@ MONITOR_PERIOD_S = 0.1
 POLL_TIMEOUT_S = 0.5
 #: How often the stall watch looks at the acquisition's last block [s].
 STALL_POLL_S = 0.005
+#: Longest interval between two stall-watch polls counted as observed [s].
+STALL_GAP_CAP_S = 0.05
 #: Reply margin of a FETC? beyond the block's own duration [s]: the stall
 #: watch, not this timeout, detects a digitizer that stopped; a short one
 #: just frees the acquisition thread soon after.
@@ -579,14 +581,25 @@ class Engine:
         limits cannot be checked without samples (the fetch itself may hang
         for its whole timeout)."""
         acq = self.acq
+        prev = time.monotonic()
+        seen_t = acq.last_block_t
+        quiet = 0.0
         while not self.monitor_stop.wait(STALL_POLL_S):
             if self.shutdown.tripped or acq.stop_flag.is_set() or not acq.is_alive():
                 return
             now = time.monotonic()
-            quiet = now - acq.last_block_t
+            if acq.last_block_t != seen_t:
+                seen_t = acq.last_block_t
+                quiet = now - seen_t
+            else:
+                # Time this thread itself did not run (the whole process
+                # descheduled on a busy machine) is not counted: the
+                # digitizer was not seen to stall then.
+                quiet += min(now - prev, STALL_GAP_CAP_S)
+            prev = now
             if quiet > self.stall_deadline_s:
-                self.fault(f"digitizer: no new samples for {1e3 * quiet:.0f} ms (deadline "
-                           f"{1e3 * self.stall_deadline_s:.0f} ms)", t_detect=now)
+                self.fault(f"digitizer: no new samples for {1e3 * (now - seen_t):.0f} ms "
+                           f"(deadline {1e3 * self.stall_deadline_s:.0f} ms)", t_detect=now)
                 return
 
     # ------------------------------------------------------------ the run

@@ -45,6 +45,8 @@ Instrument-specific keys:
 ==============  ===========================  =================================
 instrument      key                          effect
 ==============  ===========================  =================================
+generator       ``output_on_at_reset``       bool: the generator's power-on
+                                             and ``*RST`` state is output ON
 amplifier       ``over_current_after_s``     over-current trip after this many
                                              simulated seconds with output on
 amplifier       ``over_temperature_after_s`` same, over-temperature
@@ -86,6 +88,8 @@ class InstrumentFaults:
     garble_on: list = field(default_factory=list)
     garble_after: int | None = None
     error_on: dict = field(default_factory=dict)
+    # generator
+    output_on_at_reset: bool = False
     # amplifier
     over_current_after_s: float | None = None
     over_temperature_after_s: float | None = None
@@ -101,7 +105,7 @@ class InstrumentFaults:
 GENERIC_KEYS = ("no_reply_on", "no_reply_after", "no_reply_count", "no_reply_scope", "drop_on", "drop_after",
                 "drop_mode", "garble_on", "garble_after", "error_on")
 SPECIFIC_KEYS = {
-    "generator": (),
+    "generator": ("output_on_at_reset",),
     "digitizer": ("overload", "overload_after_s"),
     "amplifier": ("over_current_after_s", "over_temperature_after_s", "interlock_open"),
     "laser": ("out_of_range", "alarm"),

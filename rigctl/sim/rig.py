@@ -221,6 +221,10 @@ class SimGenerator(ScpiDevice):
 
     def reset(self):
         self._defaults()
+        # fault injection: a generator whose power-on (and *RST) state is output on
+        plan = getattr(self.rig, "plans", {}).get("generator")
+        if plan is not None and plan.faults.output_on_at_reset:
+            self.output = True
         self._push()
 
     def state(self) -> dict:

@@ -1,4 +1,5 @@
-"""rigctl check holds every abort limit during its loop check, on every
+"""rigctl check: it reads the generator's power-on state, and it holds every
+abort limit during its loop check, on every
 channel: also the AC-coupled force and acceleration, which reach the
 watchdog through the run's own conversion (the inverse of the AC coupling).
 
@@ -73,3 +74,15 @@ def test_limit_view_gives_the_true_level_of_an_ac_coupled_input():
     # what a plain volts / sensitivity view saw, once settled: 3 % low
     dc_view = np.max(np.abs(volts_f[n // 2:] / sens["force"].sensitivity))
     assert dc_view == pytest.approx(5.0 * 2.0 / np.hypot(2.0, AC_CORNER_HZ), rel=5e-3)
+
+
+def test_check_reads_the_generator_power_on_state(tmp_path):
+    ok = subprocess.run([RIGCTL, "check", "--sim", "--fast"], capture_output=True, text=True,
+                        timeout=120)
+    assert "ok    generator power-on state: output off after *RST" in ok.stdout, ok.stdout
+    cfg = tmp_path / "sim.toml"
+    cfg.write_text("[faults.generator]\noutput_on_at_reset = true\n")
+    r = subprocess.run([RIGCTL, "check", "--sim", "--fast", "--sim-config", str(cfg)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 4, r.stdout + r.stderr
+    assert "FAIL  generator power-on state: output ON after *RST" in r.stdout, r.stdout
