@@ -289,6 +289,38 @@ class Acquisition(threading.Thread):
         self._emit(first, si, {})
 
 
+class _Tolerant:
+    """A text stream whose writes may fail (the terminal is gone): the
+    failure is swallowed, so that finishing the run and the exit status do
+    not depend on a terminal nobody reads any more."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def write(self, text):
+        try:
+            return self._stream.write(text)
+        except (OSError, ValueError):
+            return len(text)
+
+    def flush(self):
+        try:
+            self._stream.flush()
+        except (OSError, ValueError):
+            pass
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def _tolerate_lost_terminal():
+    import sys
+    for name in ("stdout", "stderr"):
+        stream = getattr(sys, name)
+        if stream is not None and not isinstance(stream, _Tolerant):
+            setattr(sys, name, _Tolerant(stream))
+
+
 def _with_timeout(dev, timeout_s, fn):
     """``fn(dev)`` with the device's reply timeout shortened for this transaction."""
     lock = getattr(dev, "_lock", None)
@@ -617,6 +649,8 @@ class Engine:
             t_sig = time.monotonic()
             self.interrupts += 1
             name = signal.Signals(signum).name
+            if signum == signal.SIGHUP:
+                _tolerate_lost_terminal()
             if self.interrupts == 1:
                 if signum == signal.SIGINT:
                     self.print("# Ctrl-C: ramping down and finishing the file "

@@ -133,3 +133,92 @@ def test_signal_during_check_drive_off_documented_status(sim, sig):
           f"{1e3 * da:.1f} ms after the signal")
     assert f"check stopped by {sig.name}" in text
     assert "ok    generator power-on state: output off after *RST" in text
+
+
+def test_closed_terminal_is_a_sighup_exit_129(tmp_path, sim):
+    # rigctl on its own controlling terminal, which then goes away (an SSH
+    # session dropped): the kernel sends SIGHUP and every later write to the
+    # terminal fails; the run still stops safely and exits 129
+    import fcntl
+    import pty
+    import termios
+    out = tmp_path / "RUN.h5"
+    master, slave = pty.openpty()
+
+    def own_terminal():
+        os.setsid()
+        fcntl.ioctl(0, termios.TIOCSCTTY, 0)
+
+    p = subprocess.Popen([RIGCTL, "run", "stepped-sine", "--out", str(out), "--frequencies",
+                          "30", "--levels", "8,12", "--dwell", "3", "--settle", "0.1",
+                          "--rest", "0.1", *_instruments(sim)],
+                         stdin=slave, stdout=slave, stderr=slave, preexec_fn=own_terminal,
+                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    os.close(slave)
+    got = bytearray()
+    stop = threading.Event()
+
+    def drain():
+        # never blocked in read(): a close() of the master must really close it
+        import select
+        while not stop.is_set():
+            r, _, _ = select.select([master], [], [], 0.01)
+            if r:
+                try:
+                    data = os.read(master, 4096)
+                except OSError:
+                    return
+                if not data:
+                    return
+                got.extend(data)
+    th = threading.Thread(target=drain, daemon=True)
+    th.start()
+    try:
+        _wait_driving(sim, p, [])
+        stop.set()
+        th.join(5)
+        t_hup = time.monotonic()
+        os.close(master)                 # the terminal is gone
+        rc = p.wait(30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    seen = sim.drive_off_since(t_hup)
+    assert rc == 129, got.decode(errors="replace")
+    _assert_off_in_time(sim, t_hup, seen)
+    with h5py.File(out, "r") as f:
+        g = f["runs/run001"]
+        assert g.attrs["complete"] == False  # noqa: E712
+        kinds = [e["kind"].decode() for e in g["events"][:]]
+        msgs = [e["message"].decode() for e in g["events"][:]]
+    assert "SIGHUP: terminated by a signal" in msgs and kinds[-1] == "end"
+
+
+def test_sigterm_on_run_with_sim_in_process(tmp_path):
+    # the reproduction: `kill PID` on `rigctl run --sim`; the
+    # simulated instruments die with the process, so the file is the witness
+    out = tmp_path / "RUN.h5"
+    p, lines, th = _start(["run", "stepped-sine", "--sim", "--out", str(out), "--frequencies",
+                           "30", "--levels", "8,12", "--dwell", "3", "--settle", "0.1"])
+    try:
+        t_end = time.monotonic() + 60
+        while not any("recording a" in l for l in list(lines)):
+            assert time.monotonic() < t_end and p.poll() is None, "\n".join(lines)
+            time.sleep(0.01)
+        p.send_signal(signal.SIGTERM)
+        rc = p.wait(30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    th.join(5)
+    assert rc == 143
+    with h5py.File(out, "r") as f:
+        ev = [(float(e["time_s"]), e["kind"].decode(), e["message"].decode())
+              for e in f["runs/run001/events"][:]]
+    t_sig = next(t for t, k, m in ev if k == "interrupt" and m.startswith("SIGTERM"))
+    off = next((t, m) for t, k, m in ev if k == "output_off" and "interrupt detected" in m)
+    assert 0 <= off[0] - t_sig < DEADLINE_S and "within 100 ms" in off[1], off
+    steps = [m for t, k, m in ev if k == "shutdown_step"]
+    assert any(m.startswith("ramp down") for m in steps)
+    assert any(m.startswith("generator output off at") for m in steps)
+    assert any(m.startswith("amplifier disabled at") for m in steps)
