@@ -43,8 +43,9 @@ import numpy as np
 
 from .level import tone, whole_cycles
 from .plans import PlanError, load_plan
+from .drivers import RigError
 from .safety import (EXIT_FAULT, EXIT_OK, INTERRUPT_RAMP_S, SIGNAL_RAMP_S, SIGNAL_STATUS,
-                     Shutdown, Watchdog)
+                     Shutdown, Watchdog, stall_deadline_s)
 
 SENSORS = ("force", "displacement", "acceleration")
 
@@ -124,14 +125,39 @@ class _Stopper:
 
 
 
-def _acquire(dig, n, labels, fs, watchdog, on_block=None, stopper=None):
+class _StallWatch(threading.Thread):
+    """During the loop check: no new block within the run's stall deadline
+    switches the drive off at once (a hung fetch blocks for its timeout)."""
+
+    def __init__(self, rig, deadline_s):
+        super().__init__(name="check-stall-watch", daemon=True)
+        self.rig = rig
+        self.deadline_s = deadline_s
+        self.last = time.monotonic()
+        self.stop = threading.Event()
+        self.problem = None
+
+    def run(self):
+        while not self.stop.wait(0.005):
+            quiet = time.monotonic() - self.last
+            if quiet > self.deadline_s:
+                self.problem = (f"digitizer: no new samples for {1e3 * quiet:.0f} ms (deadline "
+                                f"{1e3 * self.deadline_s:.0f} ms)")
+                Shutdown(self.rig).make_safe()
+                return
+
+
+def _acquire(dig, n, labels, fs, watchdog, on_block=None, stopper=None, block=None,
+             watch=None):
     """n samples of every input (volts) from the running acquisition."""
     parts, ovl = [], {l: False for l in labels}
     got = 0
     while got < n:
         if stopper is not None:
             stopper.check()
-        blk = dig.fetch()
+        blk = dig.fetch(block)
+        if watch is not None:
+            watch.last = time.monotonic()
         parts.append(np.asarray(blk.data, dtype=np.float64))
         for i, ch in enumerate(blk.channels):
             ovl[labels[i]] |= bool(blk.overload[ch])
@@ -242,7 +268,9 @@ def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
     watchdog = Watchdog(plan.limits)
     dig.start()
     n_rest = int(0.5 * fs)
-    x, ovl = _acquire(dig, n_rest + block, labels, fs, watchdog, stopper=stopper)
+    # a FETC? times out after its block's duration + this, not the largest block's
+    dig.FETCH_MARGIN_S = 0.3
+    x, ovl = _acquire(dig, n_rest + block, labels, fs, watchdog, stopper=stopper, block=block)
     x = x[block:]          # skip the first block (inputs settling)
     noise = {}
     for i, l in enumerate(labels):
@@ -290,13 +318,15 @@ def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
             raise _LimitBroken(b)
 
     def acquire(n):
-        return _acquire(dig, n, labels, fs, watchdog, on_block, stopper)
+        return _acquire(dig, n, labels, fs, watchdog, on_block, stopper, block, watch)
 
     def amplitude(vpp):
         gen.amplitude = vpp
         stopper.drive_vpp = vpp
         stopper.check()
 
+    watch = _StallWatch(rig, stall_deadline_s(block, fs))
+    watch.start()
     try:
         if amp is not None:
             amp.enable()
@@ -318,6 +348,15 @@ def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
             acquire(block)
     except _LimitBroken:
         pass
+    except RigError:
+        watch.stop.set()
+        if watch.problem is None:
+            raise
+    watch.stop.set()
+    if watch.problem is not None:
+        Shutdown(rig).make_safe()
+        rep.fail("loop check", watch.problem)
+        return
     gen.output_off()
     stopper.drive_vpp = 0.0
     if amp is not None:

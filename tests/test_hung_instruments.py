@@ -201,3 +201,38 @@ def test_digitizer_connection_closed_by_fin_within_the_stall_deadline(tmp_path):
     seen = sim_drive_off(sim, eng)
     assert seen["drive"] - eng.t_detect < 0.100
     check_trip_record(out, eng, text="digitizer")
+
+
+def test_digitizer_hang_during_the_check_loop(tmp_path):
+    # rigctl check in its own process against this process's simulated rig
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    sim = SimulatedRig(fast=False)
+    sim.start()
+    try:
+        args = [str(Path(sys.executable).parent / "rigctl"), "check"]
+        for name, res in sim.resources().items():
+            args += ["--instrument", f"{name}={res}"]
+        p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        try:
+            t_end = time.monotonic() + 60
+            while not (sim.generator.output and sim.amplifier.enabled):
+                assert time.monotonic() < t_end and p.poll() is None
+                time.sleep(0.002)
+            time.sleep(0.2)
+            t_hang = time.monotonic()
+            sim.inject("digitizer", no_reply_after=0)
+            out, err = p.communicate(timeout=60)
+        finally:
+            if p.poll() is None:
+                p.kill()
+        seen = sim.drive_off_since(t_hang)
+    finally:
+        sim.stop()
+    assert p.returncode == EXIT_FAULT, out + err
+    assert "FAIL  loop check: digitizer: no new samples" in out, out
+    assert seen["generator"] is not None and seen["amplifier"] is not None
+    assert seen["drive"] - t_hang < STALL_MIN_S + 0.100 + SLACK_S, seen["drive"] - t_hang
