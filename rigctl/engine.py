@@ -455,10 +455,15 @@ class Engine:
             self.t_detect = t.t_detect
         self.drive_vpp = 0.0
         self.event_at(ev_kind, message, t.t_detect)
-        self.record_shutdown(t.steps, t.t_detect, f"{kind} detected")
+        # the 100 ms promise includes a limit's 40 ms ramp; the operator's
+        # Ctrl-C asks for a gentler one, on top
+        deadline = DRIVE_OFF_DEADLINE_S
+        if ramp_s and ramp_s > LIMIT_RAMP_S:
+            deadline += ramp_s
+        self.record_shutdown(t.steps, t.t_detect, f"{kind} detected", deadline)
         return t
 
-    def record_shutdown(self, steps, t0, why):
+    def record_shutdown(self, steps, t0, why, deadline_s=DRIVE_OFF_DEADLINE_S):
         """One ``shutdown_step`` event per step (at its completion) and an
         ``output_off`` event at the moment the drive was off, with the latency."""
         rows = [(st.t_done, "shutdown_step", st.text(t0)) for st in steps]
@@ -467,10 +472,10 @@ class Engine:
         if done:
             first = min(done, key=lambda st: st.t_done)
             lat = first.t_done - t0
-            verdict = "within" if lat <= DRIVE_OFF_DEADLINE_S else "OVER"
+            verdict = "within" if lat <= deadline_s else "OVER"
             rows.append((first.t_done, "output_off",
                          f"drive off {1e3 * lat:.1f} ms after {why} ({verdict} "
-                         f"{1e3 * DRIVE_OFF_DEADLINE_S:.0f} ms): {first.text(t0)}; "
+                         f"{1e3 * deadline_s:.0f} ms): {first.text(t0)}; "
                          f"{len(steps)} shutdown step(s)"))
         else:
             rows.append((time.monotonic(), "output_off", f"drive NOT confirmed off after {why}: "
@@ -640,7 +645,6 @@ class Engine:
         """Execute the plan; returns the exit status.  Never leaves the drive on."""
         import signal
 
-        rig, plan = self.rig, self.plan
         meta = metadata or {}
         in_main = threading.current_thread() is threading.main_thread()
         old_handlers = {}
