@@ -693,6 +693,14 @@ class Engine:
                                 mode=self._mode, first_sample=None,
                                 on_error=self._stream_error)
         self.writer.start()
+        # during the run every command to these gets the monitor's reply
+        # timeout: a hung instrument is a fault after POLL_TIMEOUT_S, whoever asked
+        for dev in (rig.generator, rig.amplifier, rig.laser):
+            try:
+                if dev is not None and dev.timeout_s > POLL_TIMEOUT_S:
+                    dev.timeout_s = POLL_TIMEOUT_S
+            except Exception:
+                pass
         self.acq = Acquisition(self)
         try:
             rig.digitizer.start()
