@@ -101,6 +101,9 @@ class _Stopper:
         self.thread = None
 
     def __call__(self, signum, frame):
+        if signum == signal.SIGHUP:
+            from .engine import tolerate_lost_terminal
+            tolerate_lost_terminal()
         if self.signum is not None:           # a second signal: off at once
             self.shutdown.make_safe(ramp_s=None)
             return
@@ -122,7 +125,6 @@ class _Stopper:
             self.thread.join(5)
         self.shutdown.make_safe(ramp_s=None)
         raise Stopped(signal.Signals(self.signum).name)
-
 
 
 class _StallWatch(threading.Thread):

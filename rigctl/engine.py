@@ -313,7 +313,7 @@ class _Tolerant:
         return getattr(self._stream, name)
 
 
-def _tolerate_lost_terminal():
+def tolerate_lost_terminal():
     import sys
     for name in ("stdout", "stderr"):
         stream = getattr(sys, name)
@@ -603,6 +603,20 @@ class Engine:
             if last:
                 return
 
+    def _instrument_problem(self) -> str | None:
+        """One status poll of the amplifier and the laser head now."""
+        for name, dev, poll in (("amplifier", self.rig.amplifier, self._poll_amplifier),
+                                ("laser", self.rig.laser, self._poll_laser)):
+            if dev is None:
+                continue
+            try:
+                problem = _with_timeout(dev, POLL_TIMEOUT_S, poll)
+            except RigError as exc:
+                problem = f"{name}: {exc}"
+            if problem:
+                return problem
+        return None
+
     @staticmethod
     def _poll_amplifier(amp):
         st = amp.status()
@@ -654,7 +668,7 @@ class Engine:
             self.interrupts += 1
             name = signal.Signals(signum).name
             if signum == signal.SIGHUP:
-                _tolerate_lost_terminal()
+                tolerate_lost_terminal()
             if self.interrupts == 1:
                 if signum == signal.SIGINT:
                     self.print("# Ctrl-C: ramping down and finishing the file "
@@ -726,7 +740,13 @@ class Engine:
             except Aborted:
                 pass
             except LevelNotReachable as exc:
-                self.trip("level", str(exc), EXIT_LEVEL, ramp_s=LIMIT_RAMP_S)
+                # a level lost because the amplifier tripped (or the laser
+                # failed) is that instrument's fault, whichever noticed first
+                problem = self._instrument_problem()
+                if problem:
+                    self.fault(problem)
+                else:
+                    self.trip("level", str(exc), EXIT_LEVEL, ramp_s=LIMIT_RAMP_S)
             except BaseException as exc:
                 self.trip("internal", f"{type(exc).__name__}: {exc}", EXIT_INTERNAL,
                           ramp_s=LIMIT_RAMP_S)
