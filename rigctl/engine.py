@@ -52,7 +52,7 @@ MONITOR_PERIOD_S = 0.1
 #: Reply timeout of the monitor's polls [s]: a healthy instrument answers a
 #: status query in a few ms (the serial ones in < 20 ms), so an instrument
 #: silent this long is taken as hung.
-POLL_TIMEOUT_S = 0.5
+POLL_TIMEOUT_S = 1.0
 #: How often the stall watch looks at the acquisition's last block [s].
 STALL_POLL_S = 0.005
 #: Longest interval between two stall-watch polls counted as observed [s].

@@ -182,7 +182,7 @@ class Step:
 
 #: Reply timeout of a shutdown command [s]: a healthy instrument answers in
 #: a few ms; waiting the instruments' normal 1 s would keep the drive on.
-OFF_TIMEOUT_S = 0.25
+OFF_TIMEOUT_S = 0.5
 #: How long a shutdown waits for a driver another thread is using [s]
 #: before going to a second connection (that thread may be stuck in a
 #: transaction with a hung instrument).

@@ -5,7 +5,7 @@ step and the latency.
 
 Deadlines (README, Safety): a digitizer with no new block for
 max(3 block periods, 0.25 s) is a fault; the generator, the amplifier and
-the laser head are polled every 0.1 s with a 0.5 s reply timeout; drive off
+the laser head are polled every 0.1 s with a 1 s reply timeout; drive off
 (generator output off or amplifier disabled, whichever comes first) follows
 detection within 100 ms."""
 
