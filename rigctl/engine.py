@@ -54,7 +54,7 @@ MONITOR_PERIOD_S = 0.1
 #: silent this long is taken as hung.
 POLL_TIMEOUT_S = 1.0
 #: How often the stall watch looks at the acquisition's last block [s].
-STALL_POLL_S = 0.005
+STALL_POLL_S = 0.01
 #: Longest interval between two stall-watch polls counted as observed [s].
 STALL_GAP_CAP_S = 0.05
 #: Reply margin of a FETC? beyond the block's own duration [s]: the stall
