@@ -53,6 +53,8 @@ MONITOR_PERIOD_S = 0.1
 #: status query in a few ms (the serial ones in < 20 ms), so an instrument
 #: silent this long is taken as hung.
 POLL_TIMEOUT_S = 1.0
+#: The generator's heartbeat runs when the plan has not used it for this long [s].
+GEN_IDLE_S = 0.3
 #: How often the stall watch looks at the acquisition's last block [s].
 STALL_POLL_S = 0.01
 #: Longest interval between two stall-watch polls counted as observed [s].
@@ -325,7 +327,7 @@ def _with_timeout(dev, timeout_s, fn):
     """``fn(dev)`` with the device's reply timeout shortened for this transaction."""
     lock = getattr(dev, "_lock", None)
     adapter = getattr(dev, "adapter", None)
-    if lock is None or adapter is None:
+    if lock is None or adapter is None or adapter.timeout_s <= timeout_s:
         return fn(dev)
     with lock:
         old = adapter.timeout_s
@@ -384,6 +386,8 @@ class Engine:
         self._gen_lock = threading.Lock()
         self.monitor_stop = threading.Event()
         self.stall_deadline_s = stall_deadline_s(self.block, self.fs)
+        #: time.monotonic() of the plan's last generator command that answered
+        self.gen_last_ok = -math.inf
         # trips are timed on the monotonic clock, run-file events on the wall clock
         self._mono_to_wall = time.time() - time.monotonic()
 
@@ -518,7 +522,9 @@ class Engine:
         self.check()
         try:
             with self._gen_lock:
-                return fn(*args)
+                out = fn(*args)
+            self.gen_last_ok = time.monotonic()
+            return out
         except RigError as exc:
             self.fault(f"generator: {exc}")
             raise Aborted(str(exc)) from None
@@ -585,13 +591,19 @@ class Engine:
         rig = self.rig
         polls = [("amplifier", rig.amplifier, self._poll_amplifier),
                  ("laser", rig.laser, self._poll_laser),
-                 ("generator", rig.generator, lambda g: g.wait_complete())]
+                 ("generator", rig.generator, self._heartbeat_generator)]
         while True:
             last = self.monitor_stop.wait(MONITOR_PERIOD_S)
             for name, dev, poll in polls:
                 if self.shutdown.tripped:
                     return
                 if dev is None:
+                    continue
+                if name == "generator" and time.monotonic() - self.gen_last_ok < GEN_IDLE_S:
+                    # only while the plan leaves the generator alone (a dwell,
+                    # a rest): a plan command that gets no reply is caught by
+                    # its own timeout, and a sweep's once-per-block frequency
+                    # steps must not wait for a heartbeat
                     continue
                 try:
                     problem = _with_timeout(dev, POLL_TIMEOUT_S, poll)
@@ -615,6 +627,11 @@ class Engine:
                 problem = f"{name}: {exc}"
             if problem:
                 return problem
+        return None
+
+    @staticmethod
+    def _heartbeat_generator(gen):
+        gen.wait_complete()
         return None
 
     @staticmethod
