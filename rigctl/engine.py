@@ -51,7 +51,8 @@ __all__ = ["Conditioner", "Acquisition", "Engine", "Aborted", "MONITOR_PERIOD_S"
 MONITOR_PERIOD_S = 0.1
 #: Reply timeout of the monitor's polls [s]: a healthy instrument answers a
 #: status query in a few ms (the serial ones in < 20 ms), so an instrument
-#: silent this long is taken as hung.
+#: silent this long is taken as hung (0.5 s gave false faults with the
+#: simulated rig on a heavily loaded PC).
 POLL_TIMEOUT_S = 1.0
 #: The generator's heartbeat runs when the plan has not used it for this long [s].
 GEN_IDLE_S = 0.3
@@ -584,8 +585,8 @@ class Engine:
     def _monitor(self):
         """Poll the amplifier (latched fault), the laser head (status) and the
         generator (a heartbeat: it may have nothing to do during a dwell, and
-        a hung generator must not go unnoticed), each with a short reply
-        timeout; once more after the stop is asked for, so an instrument that
+        a hung generator must not go unnoticed), each with a
+        ``POLL_TIMEOUT_S`` reply timeout; once more after the stop is asked for, so an instrument that
         stops answering at the very end of the plan is caught before the exit
         status is decided."""
         rig = self.rig
