@@ -4,16 +4,22 @@ Threads
 -------
 * **acquisition** (:class:`Acquisition`): fetches digitizer blocks without
   pause, converts them to SI and conditions them (:class:`Conditioner`),
-  checks EVERY block against the abort limits (:class:`~rigctl.safety.Watchdog`)
-  and trips the shutdown at once on a broken limit, then hands the block to
-  the run-file writer and to a ring buffer the controller reads.
-* **monitor**: polls the amplifier (latched fault) and the laser head
-  (out of range / alarm) every ``MONITOR_PERIOD_S``.
+  checks EVERY block against the abort limits (:class:`~rigctl.safety.Watchdog`,
+  through :func:`limit_view`, which ``rigctl check`` uses too) and trips
+  the shutdown at once on a broken limit, then hands the block to the
+  run-file writer and to a ring buffer the controller reads.
+* **stall watch**: no new block within
+  :func:`~rigctl.safety.stall_deadline_s` is a digitizer fault (a hung
+  ``FETC?`` would otherwise block for its whole timeout, blind).
+* **monitor**: polls the amplifier (latched fault), the laser head (out of
+  range / alarm) and the generator (heartbeat) every ``MONITOR_PERIOD_S``
+  with a ``POLL_TIMEOUT_S`` reply timeout, and once more after the plan.
 * **plan** (:meth:`Engine.run_plan`, in a worker thread): sets the
   generator, waits on the acquisition's sample counter (so ``--fast`` and
   real time behave alike), runs level control, marks segments.
-* the main thread only waits, and handles Ctrl-C (once: ramp down and
-  finish; twice: output off at once).
+* the main thread only waits, and handles the signals: Ctrl-C (once: ramp
+  down and finish; twice: output off at once), SIGTERM and SIGHUP (as the
+  first Ctrl-C, with a short ramp; exit 143 / 129).
 
 A driver exception in any thread trips the shutdown as an instrument
 fault.  Whatever happened, the file is closed (complete only after a clean
@@ -35,13 +41,29 @@ from .blocks import Block
 from .drivers import RigError
 from .level import (LevelNotReachable, SineLevelController, SweepTracker, db, rms, tone,
                     whole_cycles)
-from .safety import (EXIT_FAULT, EXIT_INTERNAL, EXIT_INTERRUPT, EXIT_LEVEL, EXIT_LIMIT,
-                     EXIT_OK, EXIT_STREAM, INTERRUPT_RAMP_S, LIMIT_RAMP_S, Shutdown, Watchdog)
+from .safety import (DRIVE_OFF_DEADLINE_S, EXIT_FAULT, EXIT_INTERNAL, EXIT_INTERRUPT,
+                     EXIT_LEVEL, EXIT_LIMIT, EXIT_OK, EXIT_STREAM, INTERRUPT_RAMP_S, LIMIT_RAMP_S,
+                     SIGNAL_RAMP_S, SIGNAL_STATUS, Shutdown, Watchdog, stall_deadline_s)
 from .stream import RunWriter, StreamError
 
-__all__ = ["Conditioner", "Acquisition", "Engine", "Aborted", "MONITOR_PERIOD_S"]
+__all__ = ["Conditioner", "Acquisition", "Engine", "Aborted", "MONITOR_PERIOD_S", "limit_view"]
 
 MONITOR_PERIOD_S = 0.1
+#: Reply timeout of the monitor's polls [s]: a healthy instrument answers a
+#: status query in a few ms (the serial ones in < 20 ms), so an instrument
+#: silent this long is taken as hung (0.5 s gave false faults with the
+#: simulated rig on a heavily loaded PC).
+POLL_TIMEOUT_S = 1.0
+#: The generator's heartbeat runs when the plan has not used it for this long [s].
+GEN_IDLE_S = 0.3
+#: How often the stall watch looks at the acquisition's last block [s].
+STALL_POLL_S = 0.01
+#: Longest interval between two stall-watch polls counted as observed [s].
+STALL_GAP_CAP_S = 0.05
+#: Reply margin of a FETC? beyond the block's own duration [s]: the stall
+#: watch, not this timeout, detects a digitizer that stopped; a short one
+#: just frees the acquisition thread soon after.
+FETCH_MARGIN_S = 0.3
 #: Ring buffer of conditioned samples the controller reads [s].
 RING_S = 20.0
 #: Steps of an amplitude ramp (one per block): switching on, off and level steps.
@@ -129,6 +151,28 @@ def _lagrange4(y, t, last):
             - (u + 1) * u * (u - 2) / 2 * y1 + (u + 1) * u * (u - 1) / 6 * y2)
 
 
+def limit_view(labels, sensors, conditioner, blk):
+    """What the watchdog checks in one digitizer block, and the conditioned block.
+
+    Returns ``(data, overload, si_first, si)``: ``data`` maps every channel
+    to its samples in SI units -- DC-coupled inputs straight from the block
+    (volts / sensitivity, no look-ahead wait), AC-coupled ones (force,
+    acceleration) from the conditioner, whose inverse of the AC coupling
+    gives the true level -- ``overload`` the block's flags by channel, and
+    ``(si_first, si)`` the conditioner's output to record.  ``rigctl run``
+    and ``rigctl check`` both go through here, so both check every limit on
+    every channel."""
+    volts = np.asarray(blk.data, dtype=np.float64)
+    ovl = {labels[i]: bool(blk.overload[ch]) for i, ch in enumerate(blk.channels)}
+    data = {l: volts[:, i] / sensors[l].sensitivity for i, l in enumerate(labels)
+            if sensors[l].coupling == "DC"}
+    si_first, si = conditioner.push(int(blk.first_sample), volts)
+    for i, l in enumerate(labels):
+        if sensors[l].coupling == "AC" and len(si):
+            data[l] = si[:, i]
+    return data, ovl, si_first, si
+
+
 class Ring:
     """The last ``capacity`` conditioned samples of every channel."""
 
@@ -174,13 +218,21 @@ class Acquisition(threading.Thread):
         self.started_evt = threading.Event()
         self.error: BaseException | None = None
         self.blocks = 0
+        #: time.monotonic() of the last block received (the stall watch reads it)
+        self.last_block_t = time.monotonic()
 
     def run(self):
         e = self.e
         dig = e.rig.digitizer
         try:
+            dig.FETCH_MARGIN_S = FETCH_MARGIN_S
+        except Exception:
+            pass
+        self.last_block_t = time.monotonic()
+        try:
             while not self.stop_flag.is_set():
-                blk = dig.fetch()
+                blk = dig.fetch(e.block)
+                self.last_block_t = time.monotonic()
                 self._handle(blk)
                 if blk.end:
                     break
@@ -206,15 +258,8 @@ class Acquisition(threading.Thread):
             raise RuntimeError(f"digitizer channels changed: {labels} != {e.labels}")
         self.blocks += 1
         # Watchdog first, on the block as it arrived (SI, before alignment).
-        volts = np.asarray(blk.data, dtype=np.float64)
-        ovl = {e.labels[i]: bool(blk.overload[ch]) for i, ch in enumerate(blk.channels)}
-        quick = {l: volts[:, i] / e.sensors[l].sensitivity for i, l in enumerate(e.labels)
-                 if e.sensors[l].coupling == "DC"}
         first = int(blk.first_sample)
-        si_first, si = e.conditioner.push(first, volts)
-        for i, l in enumerate(e.labels):
-            if e.sensors[l].coupling == "AC" and len(si):
-                quick[l] = si[:, i]
+        quick, ovl, si_first, si = limit_view(e.labels, e.sensors, e.conditioner, blk)
         broken = e.watchdog.check_block(quick, ovl)
         self.next_counter = blk.next_sample
         if broken and not e.shutdown.tripped:
@@ -247,6 +292,56 @@ class Acquisition(threading.Thread):
         self._emit(first, si, {})
 
 
+class _Tolerant:
+    """A text stream whose writes may fail (the terminal is gone): the
+    failure is swallowed, so that finishing the run and the exit status do
+    not depend on a terminal nobody reads any more."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def write(self, text):
+        try:
+            return self._stream.write(text)
+        except (OSError, ValueError):
+            return len(text)
+
+    def flush(self):
+        try:
+            self._stream.flush()
+        except (OSError, ValueError):
+            pass
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def tolerate_lost_terminal():
+    import sys
+    for name in ("stdout", "stderr"):
+        stream = getattr(sys, name)
+        if stream is not None and not isinstance(stream, _Tolerant):
+            setattr(sys, name, _Tolerant(stream))
+
+
+def _with_timeout(dev, timeout_s, fn):
+    """``fn(dev)`` with the device's reply timeout shortened for this transaction."""
+    lock = getattr(dev, "_lock", None)
+    adapter = getattr(dev, "adapter", None)
+    if lock is None or adapter is None or adapter.timeout_s <= timeout_s:
+        return fn(dev)
+    with lock:
+        old = adapter.timeout_s
+        adapter.timeout_s = min(old, timeout_s)
+        try:
+            return fn(dev)
+        finally:
+            try:
+                adapter.timeout_s = old
+            except Exception:
+                pass
+
+
 # --------------------------------------------------------------------- engine
 
 @dataclass
@@ -271,7 +366,7 @@ class Engine:
         self.fs = float(fs)
         self.block = int(block)
         self.out_path = out_path
-        self.print = printer or (lambda s: print(s, flush=True))
+        self._printer = printer or (lambda s: print(s, flush=True))
         self.labels = [l for l, _ in sorted(rig.channel_map.items(), key=lambda kv: kv[1])]
         self.sensors = rig.sensors
         self.conditioner = Conditioner(self.labels, self.sensors, self.fs, ac_corner_hz)
@@ -291,6 +386,18 @@ class Engine:
         self.max_drive_vpp = min(10.0, 0.95 * 2.0 * float(plan.limits.drive_voltage_v))
         self._gen_lock = threading.Lock()
         self.monitor_stop = threading.Event()
+        self.stall_deadline_s = stall_deadline_s(self.block, self.fs)
+        #: time.monotonic() of the plan's last generator command that answered
+        self.gen_last_ok = -math.inf
+        # trips are timed on the monotonic clock, run-file events on the wall clock
+        self._mono_to_wall = time.time() - time.monotonic()
+
+    def print(self, text):
+        # a closed terminal (SIGHUP, dropped SSH) must not stop the shutdown
+        try:
+            self._printer(text)
+        except (OSError, ValueError):
+            pass
 
     # ------------------------------------------------------------ helpers
 
@@ -322,16 +429,65 @@ class Engine:
         except Exception:
             pass
 
-    def trip(self, kind, message, status, *, ramp_s):
+    def event_at(self, kind, message, t_mono):
+        """Record an event stamped at ``t_mono`` (time.monotonic()), not when queued."""
+        w = self.writer
+        if w is None:
+            return
+        try:
+            from . import stream
+            code, control = getattr(stream, "_EVENT", None), getattr(w, "_control", None)
+            if code is not None and control is not None and math.isfinite(t_mono):
+                w._check_open()
+                control((code, str(kind), str(message), None, t_mono + self._mono_to_wall))
+                return
+        except Exception:
+            pass
+        self.event(kind, message)
+
+    def trip(self, kind, message, status, *, ramp_s, t_detect=None):
+        """Stop the run: make the rig safe and record the detection, each
+        shutdown step and the latency (module docstring of rigctl.safety)."""
+        t_detect = time.monotonic() if t_detect is None else t_detect
+        t = self.shutdown.request(kind, message, status, ramp_s=ramp_s, t_detect=t_detect)
+        ev_kind = kind if kind != "internal" else "error"
+        if t.t_detect != t_detect or t.message != message:
+            # a later trip: the run is already stopping; still on record
+            if kind != "interrupt":
+                self.event_at(ev_kind, f"{message} (while stopping after {t.kind})", t_detect)
+            return t
         if self.t_detect is None:
-            self.t_detect = time.monotonic()
-        first = not self.shutdown.tripped
-        t = self.shutdown.request(kind, message, status, ramp_s=ramp_s)
-        if first:
-            self.drive_vpp = 0.0
-            self.event(kind if kind != "internal" else "error", message)
-            self.event("output_off", "; ".join(self.shutdown.actions)[:250])
+            self.t_detect = t.t_detect
+        self.drive_vpp = 0.0
+        self.event_at(ev_kind, message, t.t_detect)
+        # the 100 ms promise includes a limit's 40 ms ramp; the operator's
+        # Ctrl-C asks for a gentler one, on top
+        deadline = DRIVE_OFF_DEADLINE_S
+        if ramp_s and ramp_s > LIMIT_RAMP_S:
+            deadline += ramp_s
+        self.record_shutdown(t.steps, t.t_detect, f"{kind} detected", deadline)
         return t
+
+    def record_shutdown(self, steps, t0, why, deadline_s=DRIVE_OFF_DEADLINE_S):
+        """One ``shutdown_step`` event per step (at its completion) and an
+        ``output_off`` event at the moment the drive was off, with the latency."""
+        rows = [(st.t_done, "shutdown_step", st.text(t0)) for st in steps]
+        done = [st for st in steps if st.ok and st.what in ("generator output off",
+                                                             "amplifier disabled")]
+        if done:
+            first = min(done, key=lambda st: st.t_done)
+            lat = first.t_done - t0
+            verdict = "within" if lat <= deadline_s else "OVER"
+            rows.append((first.t_done, "output_off",
+                         f"drive off {1e3 * lat:.1f} ms after {why} ({verdict} "
+                         f"{1e3 * deadline_s:.0f} ms): {first.text(t0)}; "
+                         f"{len(steps)} shutdown step(s)"))
+        else:
+            rows.append((time.monotonic(), "output_off", f"drive NOT confirmed off after {why}: "
+                         + "; ".join(st.text(t0) for st in steps)))
+        # in time order (the two instruments were told in parallel)
+        for t, kind, msg in sorted(rows, key=lambda r: r[0]):
+            self.event_at(kind, msg, t)
 
     def _stream_error(self, message):
         # called in the writer thread: trip from another thread (the trip
@@ -339,8 +495,8 @@ class Engine:
         threading.Thread(target=self.trip, args=("stream", message, EXIT_STREAM),
                          kwargs={"ramp_s": LIMIT_RAMP_S}, daemon=True).start()
 
-    def fault(self, message):
-        return self.trip("fault", message, EXIT_FAULT, ramp_s=None)
+    def fault(self, message, t_detect=None):
+        return self.trip("fault", message, EXIT_FAULT, ramp_s=None, t_detect=t_detect)
 
     def check(self):
         if self.shutdown.tripped:
@@ -367,7 +523,9 @@ class Engine:
         self.check()
         try:
             with self._gen_lock:
-                return fn(*args)
+                out = fn(*args)
+            self.gen_last_ok = time.monotonic()
+            return out
         except RigError as exc:
             self.fault(f"generator: {exc}")
             raise Aborted(str(exc)) from None
@@ -425,24 +583,92 @@ class Engine:
     # ------------------------------------------------------------ monitor thread
 
     def _monitor(self):
-        amp, laser = self.rig.amplifier, self.rig.laser
-        while not self.monitor_stop.wait(MONITOR_PERIOD_S):
-            if self.shutdown.tripped:
+        """Poll the amplifier (latched fault), the laser head (status) and the
+        generator (a heartbeat: it may have nothing to do during a dwell, and
+        a hung generator must not go unnoticed), each with a
+        ``POLL_TIMEOUT_S`` reply timeout; once more after the stop is asked for, so an instrument that
+        stops answering at the very end of the plan is caught before the exit
+        status is decided."""
+        rig = self.rig
+        polls = [("amplifier", rig.amplifier, self._poll_amplifier),
+                 ("laser", rig.laser, self._poll_laser),
+                 ("generator", rig.generator, self._heartbeat_generator)]
+        while True:
+            last = self.monitor_stop.wait(MONITOR_PERIOD_S)
+            for name, dev, poll in polls:
+                if self.shutdown.tripped:
+                    return
+                if dev is None:
+                    continue
+                if name == "generator" and time.monotonic() - self.gen_last_ok < GEN_IDLE_S:
+                    # only while the plan leaves the generator alone (a dwell,
+                    # a rest): a plan command that gets no reply is caught by
+                    # its own timeout, and a sweep's once-per-block frequency
+                    # steps must not wait for a heartbeat
+                    continue
+                try:
+                    problem = _with_timeout(dev, POLL_TIMEOUT_S, poll)
+                except RigError as exc:
+                    problem = f"{name}: {exc}"
+                if problem:
+                    self.fault(problem)
+                    return
+            if last:
                 return
+
+    def _instrument_problem(self) -> str | None:
+        """One status poll of the amplifier and the laser head now."""
+        for name, dev, poll in (("amplifier", self.rig.amplifier, self._poll_amplifier),
+                                ("laser", self.rig.laser, self._poll_laser)):
+            if dev is None:
+                continue
             try:
-                if amp is not None:
-                    st = amp.status()
-                    if st.fault:
-                        self.fault(f"amplifier tripped: {st.fault}")
-                        return
-                if laser is not None:
-                    s = laser.status()
-                    if s != "OK":
-                        self.fault(f"laser head status {s}")
-                        return
+                problem = _with_timeout(dev, POLL_TIMEOUT_S, poll)
             except RigError as exc:
-                if not self.shutdown.tripped:
-                    self.fault(f"{'amplifier' if amp is not None else 'laser'}: {exc}")
+                problem = f"{name}: {exc}"
+            if problem:
+                return problem
+        return None
+
+    @staticmethod
+    def _heartbeat_generator(gen):
+        gen.wait_complete()
+        return None
+
+    @staticmethod
+    def _poll_amplifier(amp):
+        st = amp.status()
+        return f"amplifier tripped: {st.fault}" if st.fault else None
+
+    @staticmethod
+    def _poll_laser(laser):
+        s = laser.status()
+        return f"laser head status {s}" if s != "OK" else None
+
+    def _stall_watch(self):
+        """No new digitizer block within the stall deadline is a fault: the
+        limits cannot be checked without samples (the fetch itself may hang
+        for its whole timeout)."""
+        acq = self.acq
+        prev = time.monotonic()
+        seen_t = acq.last_block_t
+        quiet = 0.0
+        while not self.monitor_stop.wait(STALL_POLL_S):
+            if self.shutdown.tripped or acq.stop_flag.is_set() or not acq.is_alive():
+                return
+            now = time.monotonic()
+            if acq.last_block_t != seen_t:
+                seen_t = acq.last_block_t
+                quiet = now - seen_t
+            else:
+                # Time this thread itself did not run (the whole process
+                # descheduled on a busy machine) is not counted: the
+                # digitizer was not seen to stall then.
+                quiet += min(now - prev, STALL_GAP_CAP_S)
+            prev = now
+            if quiet > self.stall_deadline_s:
+                self.fault(f"digitizer: no new samples for {1e3 * (now - seen_t):.0f} ms "
+                           f"(deadline {1e3 * self.stall_deadline_s:.0f} ms)", t_detect=now)
                 return
 
     # ------------------------------------------------------------ the run
@@ -451,14 +677,62 @@ class Engine:
         """Execute the plan; returns the exit status.  Never leaves the drive on."""
         import signal
 
-        rig, plan = self.rig, self.plan
         meta = metadata or {}
+        in_main = threading.current_thread() is threading.main_thread()
+        old_handlers = {}
+
+        def on_signal(signum, frame):
+            t_sig = time.monotonic()
+            self.interrupts += 1
+            name = signal.Signals(signum).name
+            if signum == signal.SIGHUP:
+                tolerate_lost_terminal()
+            if self.interrupts == 1:
+                if signum == signal.SIGINT:
+                    self.print("# Ctrl-C: ramping down and finishing the file "
+                               "(Ctrl-C again: output off now)")
+                    args = ("interrupt", "interrupted by the operator", EXIT_INTERRUPT)
+                    ramp = INTERRUPT_RAMP_S
+                else:
+                    self.print(f"# {name}: ramping down, output off, finishing the file")
+                    args = ("interrupt", f"{name}: terminated by a signal", SIGNAL_STATUS[signum])
+                    ramp = SIGNAL_RAMP_S
+                threading.Thread(target=self.trip, args=args,
+                                 kwargs={"ramp_s": ramp, "t_detect": t_sig}, daemon=True).start()
+            else:
+                what = "second Ctrl-C" if signum == signal.SIGINT else f"{name} while stopping"
+                self.print(f"# {what}: output off now")
+                n0 = len(self.shutdown.steps)
+                self.shutdown.make_safe(ramp_s=None)
+                self.event_at("interrupt", f"{what}: output off at once", t_sig)
+                self.record_shutdown(self.shutdown.steps[n0:], t_sig, what)
+
+        if in_main:
+            # installed first: from here on a signal can only stop the run safely
+            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+                old_handlers[sig] = signal.signal(sig, on_signal)
+        try:
+            return self._run(meta)
+        finally:
+            for sig, h in old_handlers.items():
+                signal.signal(sig, h)
+
+    def _run(self, meta) -> int:
+        rig, plan = self.rig, self.plan
         self.writer = RunWriter(self.out_path, self.channel_specs(), sample_rate_hz=self.fs,
                                 plan=plan.to_dict(), instruments=meta.get("instruments"),
                                 sensors=meta.get("sensors"), arm_length_m=plan.arm_length_m,
                                 mode=self._mode, first_sample=None,
                                 on_error=self._stream_error)
         self.writer.start()
+        # during the run every command to these gets the monitor's reply
+        # timeout: a hung instrument is a fault after POLL_TIMEOUT_S, whoever asked
+        for dev in (rig.generator, rig.amplifier, rig.laser):
+            try:
+                if dev is not None and dev.timeout_s > POLL_TIMEOUT_S:
+                    dev.timeout_s = POLL_TIMEOUT_S
+            except Exception:
+                pass
         self.acq = Acquisition(self)
         try:
             rig.digitizer.start()
@@ -471,6 +745,8 @@ class Engine:
         self.acq.started_evt.wait(10)
         mon = threading.Thread(target=self._monitor, name="monitor", daemon=True)
         mon.start()
+        stall = threading.Thread(target=self._stall_watch, name="stall-watch", daemon=True)
+        stall.start()
 
         done = threading.Event()
         outcome = {}
@@ -482,40 +758,44 @@ class Engine:
             except Aborted:
                 pass
             except LevelNotReachable as exc:
-                self.trip("level", str(exc), EXIT_LEVEL, ramp_s=LIMIT_RAMP_S)
+                # a level lost because the amplifier tripped (or the laser
+                # failed) is that instrument's fault, whichever noticed first
+                problem = self._instrument_problem()
+                if problem:
+                    self.fault(problem)
+                else:
+                    self.trip("level", str(exc), EXIT_LEVEL, ramp_s=LIMIT_RAMP_S)
             except BaseException as exc:
                 self.trip("internal", f"{type(exc).__name__}: {exc}", EXIT_INTERNAL,
                           ramp_s=LIMIT_RAMP_S)
             finally:
                 done.set()
 
-        def on_sigint(signum, frame):
-            self.interrupts += 1
-            if self.interrupts == 1:
-                self.print("# Ctrl-C: ramping down and finishing the file (Ctrl-C again: output off now)")
-                threading.Thread(target=self.trip, args=("interrupt", "interrupted by the operator",
-                                                         EXIT_INTERRUPT),
-                                 kwargs={"ramp_s": INTERRUPT_RAMP_S}, daemon=True).start()
-            else:
-                self.print("# second Ctrl-C: output off now")
-                self.shutdown.make_safe(ramp_s=None)
-                self.event("interrupt", "second Ctrl-C: output off at once")
-
-        in_main = threading.current_thread() is threading.main_thread()
-        old = signal.signal(signal.SIGINT, on_sigint) if in_main else None
         try:
             th = threading.Thread(target=worker, name="plan", daemon=True)
             th.start()
-            while not done.wait(0.1):
+            # short waits: the main thread runs the signal handlers
+            while not done.wait(0.02):
                 pass
             # finishing: output off (also after a clean end), stop acquiring
             if not self.shutdown.tripped:
+                t0 = time.monotonic()
+                n0 = len(self.shutdown.steps)
                 self.shutdown.make_safe(ramp_s=None)
-                self.event("output_off", "end of plan: " + "; ".join(self.shutdown.actions)[:200])
+                self.record_shutdown(self.shutdown.steps[n0:], t0, "end of plan")
+                failed = self.shutdown.failed_steps()
+                if failed:
+                    self.fault("; ".join(f"{st.what.split()[0]}: did not answer at the end of "
+                                         f"the plan: {st.detail}" for st in failed))
             else:
                 self.shutdown.done.wait(5)
         finally:
+            # the monitor polls once more, so a fault at the very end is not lost
             self.monitor_stop.set()
+            mon.join(5)
+            stall.join(1)
+            if self.shutdown.tripped:
+                self.shutdown.done.wait(5)
             self._stop_acquisition()
             complete = not self.shutdown.tripped
             status = EXIT_OK if complete else self.shutdown.trip.status
@@ -528,8 +808,6 @@ class Engine:
             except Exception as exc:
                 self.print(f"# closing the run file failed: {exc}")
                 status = status or EXIT_STREAM
-            if old is not None:
-                signal.signal(signal.SIGINT, old)
         self.status = status
         return status
 
