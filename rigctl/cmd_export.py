@@ -216,8 +216,6 @@ def run(args) -> int:
             raise _usage("--channels applies to --uff only (the CSV holds the analysed channels)")
     import warnings
 
-    from .cmd_info import open_run_file
-
     try:
         state = _run_state(args.run_file, args.run)  # one clear line for a missing or foreign file
         with warnings.catch_warnings():

@@ -431,19 +431,11 @@ class Engine:
 
     def event_at(self, kind, message, t_mono):
         """Record an event stamped at ``t_mono`` (time.monotonic()), not when queued."""
-        w = self.writer
-        if w is None:
-            return
         try:
-            from . import stream
-            code, control = getattr(stream, "_EVENT", None), getattr(w, "_control", None)
-            if code is not None and control is not None and math.isfinite(t_mono):
-                w._check_open()
-                control((code, str(kind), str(message), None, t_mono + self._mono_to_wall))
-                return
+            if self.writer is not None:
+                self.writer.event(kind, message, time_s=t_mono + self._mono_to_wall)
         except Exception:
             pass
-        self.event(kind, message)
 
     def trip(self, kind, message, status, *, ramp_s, t_detect=None):
         """Stop the run: make the rig safe and record the detection, each

@@ -548,11 +548,15 @@ class RunWriter:
             self._seg_open = None
         self._control((_SEG_END, float(achieved_level), sample))
 
-    def event(self, kind: str, message: str = "", *, sample: int | None = None) -> None:
+    def event(self, kind: str, message: str = "", *, sample: int | None = None,
+              time_s: float | None = None) -> None:
         """Record an event at acquisition counter ``sample`` (default: the
-        next sample to be put), timed now."""
+        next sample to be put), timed ``time_s`` (wall-clock seconds since the
+        epoch; default now): a shutdown's events are stamped when each step
+        happened, not when they reach the queue."""
         self._check_open()
-        self._control((_EVENT, str(kind), str(message), sample, time.time()))
+        t = time.time() if time_s is None or not math.isfinite(time_s) else float(time_s)
+        self._control((_EVENT, str(kind), str(message), sample, t))
 
     def close(self, complete: bool = True, *, raise_on_error: bool = True,
               timeout_s: float | None = None) -> StreamSummary:

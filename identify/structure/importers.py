@@ -149,7 +149,7 @@ def _read_one(path, lines, i):
     fm = _FMT.search(head[40:])
     if not fm:
         raise ModelError(path, f"line {i + 1}: matrix {name}: no number format (e.g. 1P,3E23.16) in header")
-    per_line, width = int(fm.group(1)), int(fm.group(2))     # e.g. 3E23.16: 3 fields of 23
+    width = int(fm.group(2))     # e.g. 3E23.16: fields 23 wide (their count per line is not trusted)
     if typ not in (1, 2):
         raise ModelError(path, f"matrix {name}: type {typ} is complex; only real matrices (type 1, 2) are read")
     bigmat = nrow < 0
