@@ -769,7 +769,14 @@ class Engine:
             # short waits: the main thread runs the signal handlers
             while not done.wait(0.02):
                 pass
-            # finishing: output off (also after a clean end), stop acquiring
+            # finishing: output off (also after a clean end), stop acquiring.
+            # The plan's last rest has switched the drive off already; the
+            # monitor's last poll comes first, so that the shutdown does not
+            # find a driver busy and go to a second connection, which on a
+            # serial port would steal the poll's reply (a false fault).
+            if not self.shutdown.tripped:
+                self.monitor_stop.set()
+                mon.join(5)
             if not self.shutdown.tripped:
                 t0 = time.monotonic()
                 n0 = len(self.shutdown.steps)
