@@ -196,7 +196,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="OUT", help="write baseline, findings and final model as JSON")
     p.add_argument("--report", metavar="DIR", help="write the figures and a short summary")
     p.set_defaults(func=cmd_explain)
+    _add_campaign_commands(sub)
     return ap
+
+
+def _add_campaign_commands(sub):
+    """``identify batch`` and ``identify trend`` (identify/batch/)."""
+    from .batch import batch_cli, trend_cli
+    for name, mod in (("batch", batch_cli), ("trend", trend_cli)):
+        p = sub.add_parser(name, help=mod.HELP)
+        mod.add_arguments(p)
+        p.set_defaults(func=mod.run)
 
 
 def main(argv=None) -> int:
