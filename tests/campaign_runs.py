@@ -54,3 +54,23 @@ def write_campaign(folder, n=24, *, corrupt=2):
         b.write_text("time [s],force [N],displacement [m]\n" + rows)
         bad.append(b)
     return paths, bad
+
+
+N_RUNS = 24
+BOOT = "10"
+_CACHE: dict = {}
+
+
+def local_batch(tmp_path_factory):
+    """The campaign and one local ``identify batch`` over it, made once per
+    test session (several test files compare against it)."""
+    if "out" not in _CACHE:
+        from identify.cli import main
+        root = tmp_path_factory.mktemp("campaign")
+        paths, bad = write_campaign(root / "runs", N_RUNS)
+        out = root / "results"
+        rc = main(["batch", str(root / "runs"), "--out", str(out), "--workers", "2",
+                   "--bootstrap", BOOT, "--seed", "0"])
+        assert rc == 0
+        _CACHE.update(root=root, paths=paths, bad=bad, out=out)
+    return _CACHE
