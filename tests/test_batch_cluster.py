@@ -1,0 +1,120 @@
+"""identify batch against a real Dask cluster: a ``dask scheduler`` and two
+``dask worker`` processes on 127.0.0.1, one of them killed mid-batch."""
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from campaign_runs import BOOT, N_RUNS, local_batch
+from identify.cli import main
+
+DASK = str(Path(sys.executable).with_name("dask"))
+COMPARED = ("run_index", "path", "sha256", "status", "reason", "row", "K1", "K1_stderr", "K1_ci95_lo",
+            "K1_ci95_hi", "K2", "K3", "s1", "s2", "C1", "Fc", "P", "J", "J_stderr", "gap", "nrmse",
+            "date", "meta.hinge_build", "options")
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _start(args, log):
+    # A session of its own: the test can kill the worker and its nanny's
+    # child together, by process group.
+    return subprocess.Popen([DASK, *args], stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _stop(proc, sig=signal.SIGTERM):
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+    try:
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    from dask.distributed import Client
+    logs = tmp_path_factory.mktemp("dask-logs")
+    port = _free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    procs = [_start(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                    open(logs / "scheduler.log", "w"))]
+    for name in ("a", "b"):
+        procs.append(_start(["worker", addr, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
+                             "--host", "127.0.0.1", "--name", name], open(logs / f"worker-{name}.log", "w")))
+    try:
+        with Client(addr, timeout="60s") as c:
+            c.wait_for_workers(2, timeout=120)
+        yield {"address": addr, "scheduler": procs[0], "workers": procs[1:]}
+    finally:
+        for p in reversed(procs):
+            _stop(p)
+
+
+def _table(out):
+    return pq.read_table(str(out / "campaign.parquet")).to_pydict()
+
+
+def test_same_table_with_a_worker_killed_mid_batch(cluster, tmp_path_factory, tmp_path):
+    camp = local_batch(tmp_path_factory)
+    out = tmp_path / "results"
+    rc = {}
+    t = threading.Thread(target=lambda: rc.update(rc=main(
+        ["batch", str(camp["root"] / "runs"), "--out", str(out), "--scheduler", cluster["address"],
+         "--bootstrap", BOOT, "--seed", "0"])))
+    t0 = time.monotonic()
+    t.start()
+    # Kill worker b (nanny and worker process) once a few runs are done: it
+    # is then in the middle of one, which the scheduler gives to worker a.
+    while len(list((out / "runs").glob("*.json"))) < 4 and time.monotonic() - t0 < 240:
+        time.sleep(0.05)
+    victim = cluster["workers"][1]
+    _stop(victim, signal.SIGKILL)
+    t.join(timeout=600)
+    assert not t.is_alive() and rc["rc"] == 0
+    assert victim.returncode is not None
+    here, there = _table(out), _table(camp["out"])
+    # Every run ends with a result or a reason, and the same ones as locally.
+    assert sum(s == "ok" and r == "average" for s, r in zip(here["status"], here["row"])) == N_RUNS
+    assert all(s == "ok" or reason for s, reason in zip(here["status"], here["reason"]))
+    for col in COMPARED:
+        # repr: to the last digit, and NaN (failure rows) equal to NaN.
+        assert [repr(v) for v in here[col]] == [repr(v) for v in there[col]], col
+    workers = {w for w, s in zip(here["worker"], here["status"]) if s == "ok"}
+    assert len(workers) >= 2  # both worked before one was killed
+
+
+def test_upload_ships_the_files(cluster, tmp_path_factory, tmp_path):
+    camp = local_batch(tmp_path_factory)
+    # Files the workers are never shown: copied, then ran with --upload and
+    # deleted from where they were... the client still has them, so only
+    # their bytes can reach the workers.
+    src = tmp_path / "only-here"
+    src.mkdir()
+    for p in camp["paths"][:2] + camp["bad"][:1]:
+        shutil.copy(p, src / p.name)
+    out = tmp_path / "results"
+    assert main(["batch", str(src), "--out", str(out), "--scheduler", cluster["address"],
+                 "--bootstrap", BOOT, "--upload"]) == 0
+    here, there = _table(out), _table(camp["out"])
+    by_sha = {(s, r): k for s, r, k in zip(there["sha256"], there["row"], there["K1"])}
+    got = [(s, r, k) for s, r, k in zip(here["sha256"], here["row"], here["K1"])]
+    assert sum(1 for s, r, k in got if r == "average" and k == by_sha[(s, r)]) == 2
+    assert [st for st in here["status"]].count("failed") == 1
