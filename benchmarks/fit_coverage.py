@@ -36,6 +36,8 @@ mismatch.
 
 Run:   /work/venv/bin/python benchmarks/fit_coverage.py            (~3-10 min, 2 workers)
 Smoke: /work/venv/bin/python benchmarks/fit_coverage.py --recordings 20
+Dask:  ... fit_coverage.py --scheduler local      (identify.batch's local cluster, --jobs workers)
+       ... fit_coverage.py --scheduler tcp://HOST:8786   (a running cluster; see README)
 """
 
 from __future__ import annotations
@@ -152,8 +154,8 @@ def truth_rows(cfg, report):
     return out
 
 
-def run_one(seed):
-    cfg = CFG
+def run_one(seed, cfg=None):
+    cfg = cfg or CFG
     try:
         rec = simulate(cfg, seed, cfg["noise"])
         rep = fit_recording(rec, n_boot=cfg["n_boot"], seed=seed)
@@ -189,6 +191,9 @@ def main(argv=None):
     ap.add_argument("--noise", type=float, default=0.01, help="sensor noise, fraction of channel RMS")
     ap.add_argument("--sample-rate", type=float, default=5000.0)
     ap.add_argument("--first-seed", type=int, default=1000)
+    ap.add_argument("--scheduler", metavar="local|tcp://HOST:PORT",
+                    help="run the recordings through identify.batch's Dask machinery: a local "
+                         "cluster of --jobs workers, or a running scheduler (default: a fork pool)")
     args = ap.parse_args(argv)
     sys.stdout.reconfigure(line_buffering=True)
     cfg = dict(frequencies=sorted(args.frequencies), hinge=args.hinge, noise=args.noise,
@@ -215,7 +220,18 @@ def main(argv=None):
 
     t0 = time.perf_counter()
     results, failures = [], []
-    if args.jobs > 1:
+    dask_ctx = None
+    if args.scheduler:
+        # The same submission, retries and KilledWorker handling as identify
+        # batch (identify.batch.engine); the task is this script's run_one,
+        # which simulates in memory and needs the naive baseline's data.
+        from identify.batch.engine import cluster_client, completed
+        dask_ctx = cluster_client(None if args.scheduler == "local" else args.scheduler, args.jobs)
+        client = dask_ctx.__enter__()
+        pool = None
+        it = ((seed, *((res[1], res[2]) if res else (None, err))) for seed, res, err in
+              completed(client, run_one, seeds, data=lambda _s: cfg, retries=0))
+    elif args.jobs > 1:
         pool = mp.get_context("fork").Pool(args.jobs, initializer=_init, initargs=(cfg,))
         it = pool.imap_unordered(run_one, seeds)
     else:
@@ -232,6 +248,8 @@ def main(argv=None):
     if pool is not None:
         pool.close()
         pool.join()
+    if dask_ctx is not None:
+        dask_ctx.__exit__(None, None, None)
     elapsed = time.perf_counter() - t0
     print(f"fitted {len(results)} recordings in {elapsed:.0f} s "
           f"({elapsed * args.jobs / max(len(seeds), 1):.1f} s per recording per worker); "

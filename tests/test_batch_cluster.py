@@ -1,6 +1,9 @@
 """identify batch against a real Dask cluster: a ``dask scheduler`` and two
 ``dask worker`` processes on 127.0.0.1, one of them killed mid-batch."""
 
+import contextlib
+import io
+import json
 import os
 import shutil
 import signal
@@ -72,6 +75,47 @@ def _table(out):
     return pq.read_table(str(out / "campaign.parquet")).to_pydict()
 
 
+def test_upload_ships_the_files(cluster, tmp_path_factory, tmp_path):
+    camp = local_batch(tmp_path_factory)
+    # Files the workers are never shown: copied, then ran with --upload and
+    # deleted from where they were... the client still has them, so only
+    # their bytes can reach the workers.
+    src = tmp_path / "only-here"
+    src.mkdir()
+    for p in camp["paths"][:2] + camp["bad"][:1]:
+        shutil.copy(p, src / p.name)
+    out = tmp_path / "results"
+    assert main(["batch", str(src), "--out", str(out), "--scheduler", cluster["address"],
+                 "--bootstrap", BOOT, "--upload"]) == 0
+    here, there = _table(out), _table(camp["out"])
+    by_sha = {(s, r): k for s, r, k in zip(there["sha256"], there["row"], there["K1"])}
+    got = [(s, r, k) for s, r, k in zip(here["sha256"], here["row"], here["K1"])]
+    assert sum(1 for s, r, k in got if r == "average" and k == by_sha[(s, r)]) == 2
+    assert [st for st in here["status"]].count("failed") == 1
+
+
+def test_killing_the_batch_keeps_every_finished_run(cluster, tmp_path_factory, tmp_path):
+    camp = local_batch(tmp_path_factory)
+    out = tmp_path / "results"
+    cmd = [str(Path(sys.executable).with_name("identify")), "batch", str(camp["root"] / "runs"),
+           "--out", str(out), "--scheduler", cluster["address"], "--bootstrap", BOOT]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    t0 = time.monotonic()
+    while len(list((out / "runs").glob("*.json"))) < 3 and time.monotonic() - t0 < 240:
+        time.sleep(0.05)
+    _stop(proc, signal.SIGKILL)
+    done = sorted((out / "runs").glob("*.json"))
+    assert 3 <= len(done) < N_RUNS + 2
+    ok = [p for p in done if json.loads(p.read_text())["status"] == "ok"]  # every one whole
+    said = io.StringIO()
+    with contextlib.redirect_stdout(said):
+        assert main(cmd[1:] + ["--resume"]) == 0
+    assert f"{len(ok)} skipped (already done)" in said.getvalue(), said.getvalue()
+    here, there = _table(out), _table(camp["out"])
+    assert [repr(v) for v in here["K1"]] == [repr(v) for v in there["K1"]]
+
+
+# Last: it leaves the cluster with one worker.
 def test_same_table_with_a_worker_killed_mid_batch(cluster, tmp_path_factory, tmp_path):
     camp = local_batch(tmp_path_factory)
     out = tmp_path / "results"
@@ -99,22 +143,3 @@ def test_same_table_with_a_worker_killed_mid_batch(cluster, tmp_path_factory, tm
         assert [repr(v) for v in here[col]] == [repr(v) for v in there[col]], col
     workers = {w for w, s in zip(here["worker"], here["status"]) if s == "ok"}
     assert len(workers) >= 2  # both worked before one was killed
-
-
-def test_upload_ships_the_files(cluster, tmp_path_factory, tmp_path):
-    camp = local_batch(tmp_path_factory)
-    # Files the workers are never shown: copied, then ran with --upload and
-    # deleted from where they were... the client still has them, so only
-    # their bytes can reach the workers.
-    src = tmp_path / "only-here"
-    src.mkdir()
-    for p in camp["paths"][:2] + camp["bad"][:1]:
-        shutil.copy(p, src / p.name)
-    out = tmp_path / "results"
-    assert main(["batch", str(src), "--out", str(out), "--scheduler", cluster["address"],
-                 "--bootstrap", BOOT, "--upload"]) == 0
-    here, there = _table(out), _table(camp["out"])
-    by_sha = {(s, r): k for s, r, k in zip(there["sha256"], there["row"], there["K1"])}
-    got = [(s, r, k) for s, r, k in zip(here["sha256"], here["row"], here["K1"])]
-    assert sum(1 for s, r, k in got if r == "average" and k == by_sha[(s, r)]) == 2
-    assert [st for st in here["status"]].count("failed") == 1

@@ -8,6 +8,7 @@ scheduler's ``allowed-failures``) into a failure row.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from dataclasses import dataclass, field
@@ -41,19 +42,68 @@ class Outcome:
 
 def local_cluster(workers: int | None):
     """One single-threaded worker process per core (the fits hold the GIL
-    in Python loops, so threads would not run them in parallel)."""
+    in Python loops, so threads would not run them in parallel).  Dask's
+    nanny sets OMP/MKL/OPENBLAS_NUM_THREADS=1 in each worker before it
+    starts (``distributed.nanny.pre-spawn-environ``)."""
     from dask.distributed import LocalCluster
     n = workers or os.cpu_count() or 1
     return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                        dashboard_address=None, silence_logs=40)
+                        dashboard_address=":0", silence_logs=40)
+
+
+@contextlib.contextmanager
+def cluster_client(scheduler: str | None = None, workers: int | None = None):
+    """A Dask client: of a running scheduler, or of a local cluster made
+    (and closed) here."""
+    from dask.distributed import Client
+    if scheduler:
+        client = Client(scheduler, timeout="30s")
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    cluster = local_cluster(workers)
+    try:
+        with Client(cluster) as client:
+            yield client
+    finally:
+        cluster.close()
+
+
+def completed(client, fn, items, *, key=None, data=None, retries=1):
+    """Submit ``fn(item[, data(item)])`` for each item; yield ``(item, result,
+    error)`` as each finishes, ``error`` a one-line reason when the task
+    never came back (``KilledWorker``: its worker died more often than the
+    scheduler's ``allowed-failures``; or an exception left after the
+    retries).  Used by ``identify batch`` and by the benchmarks, so that
+    they run on any Dask cluster the same way."""
+    from dask.distributed import as_completed
+    from distributed.scheduler import KilledWorker
+    futures = {}
+    try:
+        for i, item in enumerate(items):
+            args = (item,) if data is None else (item, data(item))
+            f = client.submit(fn, *args, key=key(item) if key else None, retries=retries, pure=False)
+            futures[f] = item
+        for f in as_completed(list(futures)):
+            item = futures[f]
+            try:
+                res, err = f.result(), None
+            except KilledWorker as e:
+                res, err = None, f"worker died while running it ({' '.join(str(e).split())})"
+            except Exception as e:
+                res, err = None, f"{type(e).__name__}: {' '.join(str(e).split())}"
+            f.release()
+            yield item, res, err
+    finally:
+        for f in futures:
+            f.cancel()
 
 
 def run_batch(paths, *, do: str, options: dict, out_dir, scheduler: str | None = None,
               workers: int | None = None, resume_done: bool = False, upload: bool = False,
               progress_stream=None, client=None) -> Outcome:
-    from dask.distributed import Client, as_completed
-    from distributed.scheduler import KilledWorker
-
     out_dir = Path(out_dir)
     opt_key = options_key(do, options)
     jobs = [Job(i, str(p), sha256_of(p)) for i, p in enumerate(paths)]
@@ -63,46 +113,26 @@ def run_batch(paths, *, do: str, options: dict, out_dir, scheduler: str | None =
     outcome = Outcome(total=len(jobs), skipped=len(jobs) - len(todo))
     t0 = time.perf_counter()
     if unique:
-        own = client is None
-        cluster = None
-        if own:
-            if scheduler:
-                client = Client(scheduler, timeout="30s")
-            else:
-                cluster = local_cluster(workers)
-                client = Client(cluster)
-        prog = Progress(len(unique), skipped=outcome.skipped, stream=progress_stream)
-        futures = {}
-        try:
-            for j in unique:
-                spec = {"path": j.path, "sha256": j.sha256, "do": do, "options": options}
-                data = client.scatter(Path(j.path).read_bytes()) if upload else None
-                # retries: an OSError the task could not blame on the file (a
-                # network file system, a full scratch disk) is tried again;
-                # a bad file is a failure row at once, never retried.
-                f = client.submit(run_task, spec, data, key=f"identify-{do}-{j.sha256[:16]}-{opt_key}",
-                                  retries=1, pure=False)
-                futures[f] = spec
-            for f in as_completed(list(futures)):
-                spec = futures[f]
-                try:
-                    res = f.result()
-                except KilledWorker as e:
-                    res = failure(spec, f"worker died while running it ({' '.join(str(e).split())})")
-                except Exception as e:  # e.g. an OSError still there after the retry
-                    res = failure(spec, f"{type(e).__name__}: {' '.join(str(e).split())}")
+        specs = [{"path": j.path, "sha256": j.sha256, "do": do, "options": options} for j in unique]
+        with contextlib.ExitStack() as stack:
+            if client is None:
+                client = stack.enter_context(cluster_client(scheduler, workers))
+            t0 = time.perf_counter()
+            prog = Progress(len(unique), skipped=outcome.skipped, stream=progress_stream)
+            # --upload: the bytes go to the cluster once (scatter), not through
+            # every task's arguments.
+            data = (lambda spec: client.scatter(Path(spec["path"]).read_bytes())) if upload else None
+            # retries: an OSError the task could not blame on the file (a
+            # network file system, a full scratch disk) is tried again; a bad
+            # file is a failure row at once, never retried.
+            for spec, res, err in completed(client, run_task, specs, data=data, retries=1,
+                                            key=lambda s: f"identify-{do}-{s['sha256'][:16]}-{opt_key}"):
+                if err is not None:
+                    res = failure(spec, err)
                 resume.save_result(out_dir, opt_key, res)
                 outcome.ran += 1
                 prog.update(res["status"] == "ok")
-                f.release()
             prog.show(force=True)
-        finally:
-            for f in futures:
-                f.cancel()
-            if own:
-                client.close()
-                if cluster is not None:
-                    cluster.close()
     outcome.elapsed_s = time.perf_counter() - t0
     outcome.rows = collect_rows(out_dir, jobs, opt_key)
     outcome.table = write_table(out_dir, outcome.rows)
