@@ -17,11 +17,11 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from campaign_runs import BOOT, N_RUNS, local_batch
+from campaign_runs import BOOT, local_batch
 from identify.cli import main
 
 DASK = str(Path(sys.executable).with_name("dask"))
-COMPARED = ("run_index", "path", "sha256", "status", "reason", "row", "K1", "K1_stderr", "K1_ci95_lo",
+COMPARED = ("status", "reason", "row", "K1", "K1_stderr", "K1_ci95_lo",
             "K1_ci95_hi", "K2", "K3", "s1", "s2", "C1", "Fc", "P", "J", "J_stderr", "gap", "nrmse",
             "date", "meta.hinge_build", "options")
 
@@ -75,29 +75,53 @@ def _table(out):
     return pq.read_table(str(out / "campaign.parquet")).to_pydict()
 
 
-def test_upload_ships_the_files(cluster, tmp_path_factory, tmp_path):
+N_SUB = 8
+
+
+@pytest.fixture(scope="module")
+def subset(tmp_path_factory):
+    """The local campaign's first runs and its two damaged files, copied to
+    a folder of their own: the cluster work is kept short, and compared with
+    the same files' rows of the local batch."""
     camp = local_batch(tmp_path_factory)
-    # Files the workers are never shown: copied, then ran with --upload and
-    # deleted from where they were... the client still has them, so only
-    # their bytes can reach the workers.
+    folder = tmp_path_factory.mktemp("subset")
+    for p in camp["paths"][:N_SUB] + camp["bad"]:
+        shutil.copy(p, folder / p.name)
+    return {"folder": folder, "reference": _table(camp["out"])}
+
+
+def _by_content(t):
+    """Rows keyed by (file content, Table 1 row), the compared columns as repr:
+    to the last digit, NaN (failure rows) equal to NaN."""
+    n = len(t["sha256"])
+    return {(t["sha256"][i], t["row"][i]): [repr(t[c][i]) for c in COMPARED] for i in range(n)}
+
+
+def _same_rows(here, reference):
+    mine = _by_content(here)
+    ref = _by_content(reference)
+    assert len(mine) == len(here["sha256"])
+    for k, v in mine.items():
+        assert v == ref[k], k
+
+
+def test_upload_ships_the_files(cluster, subset, tmp_path):
+    # The workers are given no path they could read: only the bytes, shipped.
     src = tmp_path / "only-here"
     src.mkdir()
-    for p in camp["paths"][:2] + camp["bad"][:1]:
+    for p in sorted(subset["folder"].iterdir())[:2] + [subset["folder"] / "zz_truncated.h5"]:
         shutil.copy(p, src / p.name)
     out = tmp_path / "results"
     assert main(["batch", str(src), "--out", str(out), "--scheduler", cluster["address"],
                  "--bootstrap", BOOT, "--upload"]) == 0
-    here, there = _table(out), _table(camp["out"])
-    by_sha = {(s, r): k for s, r, k in zip(there["sha256"], there["row"], there["K1"])}
-    got = [(s, r, k) for s, r, k in zip(here["sha256"], here["row"], here["K1"])]
-    assert sum(1 for s, r, k in got if r == "average" and k == by_sha[(s, r)]) == 2
-    assert [st for st in here["status"]].count("failed") == 1
+    here = _table(out)
+    _same_rows(here, subset["reference"])
+    assert here["status"].count("failed") == 1 and here["row"].count("average") == 2
 
 
-def test_killing_the_batch_keeps_every_finished_run(cluster, tmp_path_factory, tmp_path):
-    camp = local_batch(tmp_path_factory)
+def test_killing_the_batch_keeps_every_finished_run(cluster, subset, tmp_path):
     out = tmp_path / "results"
-    cmd = [str(Path(sys.executable).with_name("identify")), "batch", str(camp["root"] / "runs"),
+    cmd = [str(Path(sys.executable).with_name("identify")), "batch", str(subset["folder"]),
            "--out", str(out), "--scheduler", cluster["address"], "--bootstrap", BOOT]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     t0 = time.monotonic()
@@ -105,23 +129,21 @@ def test_killing_the_batch_keeps_every_finished_run(cluster, tmp_path_factory, t
         time.sleep(0.05)
     _stop(proc, signal.SIGKILL)
     done = sorted((out / "runs").glob("*.json"))
-    assert 3 <= len(done) < N_RUNS + 2
+    assert 3 <= len(done) < N_SUB + 2
     ok = [p for p in done if json.loads(p.read_text())["status"] == "ok"]  # every one whole
     said = io.StringIO()
     with contextlib.redirect_stdout(said):
         assert main(cmd[1:] + ["--resume"]) == 0
-    assert f"{len(ok)} skipped (already done)" in said.getvalue(), said.getvalue()
-    here, there = _table(out), _table(camp["out"])
-    assert [repr(v) for v in here["K1"]] == [repr(v) for v in there["K1"]]
+    assert f"{len(ok)} skipped (already done); {N_SUB + 2 - len(ok)} ran" in said.getvalue(), said.getvalue()
+    _same_rows(_table(out), subset["reference"])
 
 
 # Last: it leaves the cluster with one worker.
-def test_same_table_with_a_worker_killed_mid_batch(cluster, tmp_path_factory, tmp_path):
-    camp = local_batch(tmp_path_factory)
+def test_same_table_with_a_worker_killed_mid_batch(cluster, subset, tmp_path):
     out = tmp_path / "results"
     rc = {}
     t = threading.Thread(target=lambda: rc.update(rc=main(
-        ["batch", str(camp["root"] / "runs"), "--out", str(out), "--scheduler", cluster["address"],
+        ["batch", str(subset["folder"]), "--out", str(out), "--scheduler", cluster["address"],
          "--bootstrap", BOOT, "--seed", "0"])))
     t0 = time.monotonic()
     t.start()
@@ -134,12 +156,10 @@ def test_same_table_with_a_worker_killed_mid_batch(cluster, tmp_path_factory, tm
     t.join(timeout=600)
     assert not t.is_alive() and rc["rc"] == 0
     assert victim.returncode is not None
-    here, there = _table(out), _table(camp["out"])
+    here = _table(out)
     # Every run ends with a result or a reason, and the same ones as locally.
-    assert sum(s == "ok" and r == "average" for s, r in zip(here["status"], here["row"])) == N_RUNS
+    assert here["row"].count("average") == N_SUB and here["status"].count("failed") == 2
     assert all(s == "ok" or reason for s, reason in zip(here["status"], here["reason"]))
-    for col in COMPARED:
-        # repr: to the last digit, and NaN (failure rows) equal to NaN.
-        assert [repr(v) for v in here[col]] == [repr(v) for v in there[col]], col
+    _same_rows(here, subset["reference"])
     workers = {w for w, s in zip(here["worker"], here["status"]) if s == "ok"}
     assert len(workers) >= 2  # both worked before one was killed
