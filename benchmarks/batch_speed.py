@@ -74,10 +74,15 @@ def main(argv=None):
         print(f"{args.runs} simulated runs, fit with --bootstrap {args.bootstrap}; "
               f"os.cpu_count() = {os.cpu_count()}, load average {os.getloadavg()[0]:.1f}")
 
-        t0 = time.perf_counter()
-        for p in paths:
-            fit_recording(load_recording(p), n_boot=args.bootstrap, seed=0)
-        loop_s = time.perf_counter() - t0
+        def loop():
+            t0, c0 = time.perf_counter(), time.process_time()
+            for p in paths:
+                fit_recording(load_recording(p), n_boot=args.bootstrap, seed=0)
+            return time.perf_counter() - t0, time.process_time() - c0
+
+        # The loop before and after the batch, averaged: the machine's load
+        # drifts while the benchmark runs.
+        loop_s, loop_cpu = loop()
 
         t0 = time.perf_counter()
         options = {"channels": None, "sample_rate": None, "arm_length": None, "run": None,
@@ -92,9 +97,13 @@ def main(argv=None):
             o = run_batch(paths, do="fit", options=options, out_dir=tmp / "out", client=client,
                           progress_stream=open(os.devnull, "w"))
             batch_s = time.perf_counter() - t1
+        loop2_s, loop2_cpu = loop()
+        print(f"plain loop, before and after the batch: {loop_s:.1f} s, {loop2_s:.1f} s")
+        loop_s, loop_cpu = (loop_s + loop2_s) / 2, (loop_cpu + loop2_cpu) / 2
         assert o.ok == args.runs, f"{o.failed} run(s) failed"
         inside = sorted(json.loads(f.read_text())["elapsed_s"] for f in (tmp / "out" / "runs").glob("*.json"))
         per_run = sum(inside) / len(inside)
+        cpu = sum(json.loads(f.read_text())["cpu_s"] for f in (tmp / "out" / "runs").glob("*.json")) / len(inside)
         loop_rate, batch_rate = 60 * args.runs / loop_s, 60 * args.runs / batch_s
         overhead = batch_s * args.workers / args.runs - per_run
         print(f"plain loop, 1 process:   {loop_s:7.1f} s  {loop_rate:6.1f} runs/min  "
@@ -103,6 +112,8 @@ def main(argv=None):
               f"({per_run:.2f} s per run inside a worker)")
         print(f"time inside a worker per run: min {inside[0]:.2f} s, median {inside[len(inside) // 2]:.2f} s, "
               f"max {inside[-1]:.2f} s")
+        print(f"CPU per run: loop {loop_cpu / args.runs:.2f} s, worker process {cpu:.2f} s "
+              f"(x{cpu / (loop_cpu / args.runs):.2f}: what a worker costs beyond the fit itself)")
         print(f"cluster start-up (once per batch): {start_s:.1f} s")
         print(f"ratio batch/loop: {batch_rate / loop_rate:.2f}x (target >= 1.8x on 2 cores)")
         print(f"scheduler overhead per run: {overhead:+.3f} s (target <= 0.2 s)")

@@ -152,7 +152,7 @@ def run_task(job: dict, data: bytes | None = None) -> dict:
     ``data``: the file's bytes when the client ships it (``--upload``),
     else the worker reads ``path`` itself.
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = {"path": job["path"], "sha256": job["sha256"], "do": job["do"], "options": job["options"],
            "worker": f"{socket.gethostname()}:{os.getpid()}"}
     opts = job["options"]
@@ -189,6 +189,9 @@ def run_task(job: dict, data: bytes | None = None) -> dict:
                                                f"{' '.join(str(e).split())}")
         out["files"] = _files_of(figs) if out.get("status") == "ok" else {}
     out["elapsed_s"] = time.perf_counter() - t0
+    # CPU of the whole worker process meanwhile (its Dask threads included):
+    # with the wall time, tells a slow run from a busy machine.
+    out["cpu_s"] = time.process_time() - c0
     return out
 
 
