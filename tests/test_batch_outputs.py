@@ -23,3 +23,20 @@ def test_map_figures_beside_the_json(tmp_path):
     for f in ok["figures"]:
         assert (out / f).stat().st_size > 1000
     assert not list(out.rglob(".*.part"))
+
+
+def test_bad_arguments_are_one_line(tmp_path, capsys):
+    paths, _ = write_campaign(tmp_path / "runs", n=2, corrupt=0)
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    cases = [(["--scheduler", "localhost:8786"], "--scheduler"), (["--workers", "0"], "--workers"),
+             (["--bootstrap", "-1"], "--bootstrap"), (["--fixed"], "--fixed")]
+    for extra, named in cases:
+        assert main(["batch", str(paths[0]), "--out", str(tmp_path / "o"), *extra]) == 2, extra
+        err = capsys.readouterr().err.strip()
+        assert named in err and "\n" not in err, err
+    assert main(["batch", str(paths[0]), "--out", str(blocker / "o")]) == 2
+    assert "is a file" in capsys.readouterr().err
+    assert main(["trend", str(tmp_path)]) == 2
+    assert "campaign.parquet" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

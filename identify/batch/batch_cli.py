@@ -73,6 +73,11 @@ def check(args):
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise RecordingError(out, "is a file, expected a folder for the results")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise RecordingError(out, f"{parent} is a file, not a folder")
+            break
 
 
 def run(args) -> int:

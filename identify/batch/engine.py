@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import __version__
+from ..errors import RecordingError
 from . import resume
 from .progress import Progress
 from .table import rows_of, write_table
@@ -57,7 +58,11 @@ def cluster_client(scheduler: str | None = None, workers: int | None = None):
     (and closed) here."""
     from dask.distributed import Client
     if scheduler:
-        client = Client(scheduler, timeout="30s")
+        try:
+            client = Client(scheduler, timeout="30s")
+        except (OSError, TimeoutError, ValueError) as e:
+            raise RecordingError("--scheduler", f"cannot reach the Dask scheduler at {scheduler} "
+                                                f"({' '.join(str(e).split())})") from None
         try:
             yield client
         finally:
