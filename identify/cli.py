@@ -201,7 +201,17 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=c.HELP)
         c.add_arguments(p)
         p.set_defaults(func=c.run)
+    _add_campaign_commands(sub)
     return ap
+
+
+def _add_campaign_commands(sub):
+    """``identify batch`` and ``identify trend`` (identify/batch/)."""
+    from .batch import batch_cli, trend_cli
+    for name, mod in (("batch", batch_cli), ("trend", trend_cli)):
+        p = sub.add_parser(name, help=mod.HELP)
+        mod.add_arguments(p)
+        p.set_defaults(func=mod.run)
 
 
 def main(argv=None) -> int:
