@@ -105,7 +105,7 @@ def cmd_explain(args) -> int:
     d = build(result, response=response)
     d["source"] = str(args.recording)
     from .trends import frequency_trends
-    trend = frequency_trends(rec)
+    trend = frequency_trends(rec, result=result)
     if trend is not None:
         d["trends"] = [trend]
     print(summary(d, args.recording))

@@ -317,26 +317,46 @@ def _update_context(pr, m):
 def heldout_residuals(pr: Prepared, model: Model):
     """Residual of every kept sample predicted by the model fitted without
     its fold (nonlinear parameters as fitted on all data)."""
+    return heldout_fit(pr, model)[0]
+
+
+def heldout_fit(pr: Prepared, model: Model):
+    """Held-out residuals and the coefficients fitted without each fold
+    (a list of dicts, one per fold; fixed coefficients as given)."""
     if model.coef:
         _update_context(pr, model)
     X, names = design(pr, model)
     free = [i for i, n in enumerate(names) if n not in model.fixed]
     y = pr.y - sum((X[:, i] * model.fixed[n] for i, n in enumerate(names) if n in model.fixed),
                    np.zeros(len(pr.y)))
+    fixed = {n: model.fixed[n] for n in names if n in model.fixed}
     if not free:
-        return y
+        return y, [dict(fixed) for _ in range(pr.n_folds)]
     X = X[:, free]
     w = pr.w if pr.w is not None else np.ones(len(y))
     Xw = X * w[:, None]
     A = Xw.T @ X
     b = Xw.T @ y
     r = np.empty(len(y))
+    folds = []
     for k in range(pr.n_folds):
         te = pr.fold == k
         Xt = X[te]
         theta = solve_normal(A - Xw[te].T @ Xt, b - Xw[te].T @ y[te])
         r[te] = y[te] - Xt @ theta
-    return r
+        folds.append({**fixed, **{names[i]: float(v) for i, v in zip(free, theta)}})
+    return r, folds
+
+
+def jackknife_se(value_of, coef, folds):
+    """Delete-a-fold jackknife standard error of ``value_of(coef)``: the
+    folds are whole units, so the error holds however the residuals are
+    correlated inside a unit."""
+    if len(folds) < 2:
+        return float("inf")
+    v = np.array([value_of(c) for c in folds], float)
+    k = len(v)
+    return float(np.sqrt((k - 1) / k * np.sum((v - v.mean()) ** 2)))
 
 
 def unit_mse(pr, r):
@@ -369,11 +389,33 @@ class Trial:
     gain: float
     t: float
     p: float = 1.0
-    at_edge: bool = False   # nonlinear parameter on the edge of its grid, or unphysical sign
+    at_edge: bool = False   # nonlinear parameter on the edge of its grid
+    #: Why the fitted term is not the physics it names (unphysical or
+    #: unresolved parameters), or None.
+    reason: str | None = None
+    #: The model a sensor_delay column was built from (explain.delay_column).
+    built_on: Model | None = None
+    #: Index of the forward round that tried it.
+    round: int = -1
 
     @property
     def accepted(self):
-        return self.gain >= MIN_GAIN and self.p <= MAX_P and not self.at_edge
+        return (self.gain >= MIN_GAIN and self.p <= MAX_P and not self.at_edge
+                and self.reason is None)
+
+    @property
+    def why_not(self) -> str:
+        """The first reason the rule refuses it, in words ("" if accepted)."""
+        if self.reason is not None:
+            return self.reason
+        if self.at_edge:
+            return "its nonlinear parameter is at the edge of the searched grid"
+        if self.gain < MIN_GAIN:
+            return (f"it lowers the held-out error by only {100 * self.gain:.1f} % "
+                    f"(the rule asks {100 * MIN_GAIN:g} %)")
+        if self.p > MAX_P:
+            return f"its gain is not significant (sign-flip p = {self.p:.2g} > {MAX_P:g})"
+        return ""
 
 
 def sign_flip_p(d, *, n_draws=20000, seed=0):
@@ -463,9 +505,12 @@ def try_term(pr, model, term, grid, base_unit):
         # something outside the catalogue entry's range, not for this entry.
         at_edge = not (grid[0] * 1.02 < m.nl[term] < grid[-1] / 1.02)
     m = fit(pr, m)
-    um = unit_mse(pr, heldout_residuals(pr, m))
-    tr = _trial(term, m, um, base_unit)
-    tr.at_edge = at_edge or not _physical(term, m.coef)
+    r, folds = heldout_fit(pr, m)
+    tr = _trial(term, m, unit_mse(pr, r), base_unit)
+    tr.at_edge = at_edge
+    tr.reason = validity(pr, term, m, folds)
+    if term.startswith("sensor_delay:"):
+        tr.built_on = model
     return tr
 
 
@@ -479,6 +524,72 @@ _POSITIVE = {"hysteresis": "Fh", "unmodelled_mode": "mode_inertia", "quadratic_d
 def _physical(term, coef):
     key = _POSITIVE.get(term)
     return key is None or coef.get(key, 0.0) > 0
+
+
+#: A coefficient "differs" when it does so by this many jackknife standard
+#: errors (the folds are few, so this is about a one-sided 1 % level for a
+#: t distribution with 7 degrees of freedom).
+N_SE = 3.0
+#: Smallest share of the kept samples in each of the three free-play regions
+#: for its stiffnesses and break points to be resolved by the data.
+MIN_REGION_SHARE = 0.02
+#: Smallest delay that counts, in sample periods: anti-alias chains differ in
+#: group delay by fractions of a sample (a sigma-delta filter against a
+#: linear-phase FIR, a laser's own filter), which a delay term would take up.
+MIN_DELAY_SAMPLES = 0.1
+
+
+def validity(pr, term, m, folds):
+    """Why the fitted ``term`` is not the physics it names, or None when its
+    parameters are physical and resolved by the data: a freeplay needs a
+    softer gap between stiffer sides, all stiffnesses non-negative, and
+    samples in all three regions; a cubic term must not make the local
+    stiffness negative where the record goes; a delay must exceed both its
+    uncertainty and what the sample rate resolves."""
+    c = m.coef
+    key = _POSITIVE.get(term)
+    if key is not None and not c.get(key, 0.0) > 0:
+        return f"its {key} = {c.get(key, 0.0):.3g} is not positive, so it is not {term}"
+    se = lambda f: jackknife_se(f, c, folds)
+    if term == "freeplay":
+        K = {k: c[k] for k in ("K1", "K2", "K3")}
+        for k, v in K.items():
+            if v < 0:
+                return f"it needs a negative stiffness ({k} = {v:.4g})"
+        for k in ("K1", "K3"):
+            d = K[k] - K["K2"]
+            if not d > N_SE * se(lambda cc, k=k: cc[k] - cc["K2"]):
+                return (f"its stiffnesses do not make a gap: {k} - K2 = {d:.3g} is not positive "
+                        f"beyond {N_SE:g} standard errors (K1, K2, K3 = {K['K1']:.4g}, "
+                        f"{K['K2']:.4g}, {K['K3']:.4g})")
+        s1, s2 = m.nl["freeplay"]
+        q = pr.ctx.stack("q")
+        share = [np.mean(q < s1), np.mean((q >= s1) & (q < s2)), np.mean(q >= s2)]
+        if min(share) < MIN_REGION_SHARE:
+            return (f"the data do not resolve its gap {s1:.4g}..{s2:.4g}: "
+                    f"{100 * min(share):.1f} % of the samples lie in its least visited region")
+    if term == "cubic_stiffness":
+        q = pr.ctx.stack("q")
+        qq = np.array([q.min(), q.max()]) ** 2
+        base = min(v for k, v in c.items() if k in ("K", "K1", "K2", "K3"))
+
+        def low(cc):
+            b = min(v for k, v in cc.items() if k in ("K", "K1", "K2", "K3"))
+            return b + 3 * cc["k3"] * qq.max() if cc["k3"] < 0 else b
+        if low(c) < -N_SE * se(low) and low(c) < 0 <= base:
+            return f"it makes the local stiffness negative ({low(c):.4g}) inside the recorded range"
+    if term.startswith("sensor_delay:"):
+        tau = c["delay_s"]
+        fs = pr.rec.sample_rate_hz
+        if abs(tau) < MIN_DELAY_SAMPLES / fs:
+            return (f"its delay {1e3 * tau:.4f} ms is below {MIN_DELAY_SAMPLES:g} sample period "
+                    f"({1e3 * MIN_DELAY_SAMPLES / fs:.4f} ms), which differences between anti-alias "
+                    "chains can produce")
+        e = se(lambda cc: cc["delay_s"])
+        if abs(tau) < N_SE * e:
+            return (f"its delay {1e3 * tau:.4f} ms is within {N_SE:g} standard errors "
+                    f"({1e3 * e:.4f} ms) of zero")
+    return None
 
 
 def _trial(term, m, um, base_unit):
@@ -517,9 +628,12 @@ class Result:
     prepared: Prepared
     baseline: Model
     final: Model
-    steps: list            # accepted Trials in order, with the model before each
-    trials: list           # every round's trials
+    steps: list            # surviving findings: (Trial against the final model without it, that model, its unit MSE)
+    trials: list           # every forward round's trials
     base_unit: np.ndarray
+    #: Terms that are not findings although the data "improved" with them:
+    #: (Trial, reason), reason in words.
+    rejected: list = field(default_factory=list)
 
 
 def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
@@ -534,28 +648,153 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
     base_unit = unit_mse(pr, heldout_residuals(pr, model))
     cur_unit = base_unit
     steps, rounds = [], []
-    for _ in range(max_terms):
+    for i in range(max_terms):
         trials = [try_term(pr, model, term, grid, cur_unit) for term, grid in candidates(pr, model)]
+        for t in trials:
+            t.round = i
         rounds.append(trials)
         ok = [t for t in trials if t.accepted]
         if not ok:
             break
         best = max(ok, key=lambda t: t.gain)
         refit = fit(pr, best.model, refine_breaks=True)
-        again = _trial(best.term, refit, unit_mse(pr, heldout_residuals(pr, refit)), cur_unit)
-        if again.accepted and _physical(best.term, refit.coef):
+        r, folds = heldout_fit(pr, refit)
+        again = _trial(best.term, refit, unit_mse(pr, r), cur_unit)
+        again.reason = validity(pr, best.term, refit, folds)
+        again.built_on, again.round = best.built_on, i
+        if again.accepted:
             best = again
         steps.append((best, model, cur_unit))
         model, cur_unit = best.model, best.unit_mse
+    rejected = _refused_in_rounds(rounds, steps)
+    model, steps, dropped = eliminate(pr, model, steps)
+    rejected += dropped
     # A linear baseline's offset is only a constant; once free play is
     # found it is the hinge's preload, and it is named when the data need it:
-    # taking it out must cost as much held-out error as a finding must gain.
+    # taking it out must cost as much held-out error as a finding must gain,
+    # and it must differ from what the force sensor reads with no drive.
     if "offset" in base.terms and "freeplay" in model.terms:
         without = fit(pr, Model([t for t in model.terms if t != "offset"], dict(model.nl)))
         um_without = unit_mse(pr, heldout_residuals(pr, without))
-        tr = _trial("offset", model, cur_unit, um_without)
+        r, folds = heldout_fit(pr, model)
+        tr = _trial("offset", model, unit_mse(pr, r), um_without)
+        tr.reason = _preload_reason(pr, model, folds)
         if tr.accepted:
             steps.append((tr, without, um_without))
             rounds.append([tr])
+        elif tr.gain >= MIN_GAIN and tr.p <= MAX_P:
+            rejected.append((tr, tr.reason))
     return Result(prepared=pr, baseline=base, final=model, steps=steps, trials=rounds,
-                  base_unit=base_unit)
+                  base_unit=base_unit, rejected=rejected)
+
+
+def _refused_in_rounds(rounds, steps):
+    """Candidates that passed the gain and significance of the rule but whose
+    parameters are not physical: one per physics, the strongest."""
+    taken = {t.term for t, _, _ in steps}
+    best = {}
+    for trials in rounds:
+        for t in trials:
+            if (t.term not in taken and t.reason is not None and t.gain >= MIN_GAIN
+                    and t.p <= MAX_P and (t.term not in best or t.gain > best[t.term].gain)):
+                best[t.term] = t
+    return [(t, t.reason) for t in sorted(best.values(), key=lambda t: -t.gain)]
+
+
+def _without(pr, model, term):
+    """The model refitted without ``term`` (a free play falls back to the
+    linear stiffness it replaced)."""
+    m = model.copy()
+    m.terms = [t for t in m.terms if t != term]
+    m.nl.pop(term, None)
+    if term == "freeplay" and "linear_stiffness" not in m.terms:
+        m.terms.append("linear_stiffness")
+    m.coef = {}
+    return fit(pr, m)
+
+
+def eliminate(pr, model, steps):
+    """Backward elimination: every finding must survive removal from the
+    final model - dropping it must cost the rule's held-out gain with the
+    rule's significance, and its parameters in the final model must still be
+    physical. The weakest that fails is dropped and the rest re-tested, until
+    all survive. Returns the final model, the survivors as steps (most
+    important first) and the dropped ones with their reasons."""
+    order = {t.term: k for k, (t, _, _) in enumerate(steps)}
+    found = [t for t, _, _ in steps]
+    live = [t.term for t in found]
+    dropped = []
+    while True:
+        r, folds = heldout_fit(pr, model)
+        um = unit_mse(pr, r)
+        tests = {}
+        for term in live:
+            without = _without(pr, model, term)
+            um_w = unit_mse(pr, heldout_residuals(pr, without))
+            tr = _trial(term, model, um, um_w)
+            tr.reason = validity(pr, term, model, folds)
+            old = found[order[term]]
+            tr.built_on, tr.round, tr.at_edge = old.built_on, old.round, old.at_edge
+            tests[term] = (tr, without, um_w)
+        weak = [t for t in live if not tests[t][0].accepted]
+        if not weak:
+            break
+        worst = min(weak, key=lambda t: tests[t][0].gain)
+        tr = tests[worst][0]
+        earlier = [t for t in live if order[t] < order[worst]]
+        why = tr.why_not
+        if not tr.reason and tr.gain < MIN_GAIN:
+            why = (f"dropping it from the final model raises the held-out error by only "
+                   f"{100 * tr.gain:.1f} % (the rule asks {100 * MIN_GAIN:g} %)")
+        elif not tr.reason:
+            why = f"dropping it from the final model costs no significant error (p = {tr.p:.2g})"
+        if earlier:
+            names = " and ".join(_name(t) for t in earlier)
+            why += (f"; it only absorbs part of the shape residual that the {names} model leaves, "
+                    "not new physics")
+        dropped.append((tr, why))
+        model = tests[worst][1]
+        live.remove(worst)
+    kept = sorted((tests[t] for t in live), key=lambda s: -s[0].gain)
+    return model, kept, dropped
+
+
+def _name(term):
+    return "sensor_delay" if term.startswith("sensor_delay:") else term
+
+
+def rest_zero(pr):
+    """Mean load the sensor reads in the recording's rests (no drive), its
+    standard error and the number of rest samples; None without rests."""
+    rec = pr.rec
+    rests = [s for s in classify_segments(rec) if s.kind == "rest"]
+    if not rests:
+        return None
+    ch, _ = _hinge_channels(rec)
+    load = ch.get("moment")
+    if load is None:
+        return None
+    x = np.concatenate([load[s.slice()][len(load[s.slice()]) // 4:] for s in rests])
+    if len(x) < 20:
+        return None
+    # Blocks of 20 samples: the noise may be coloured by the anti-alias filter.
+    nb = len(x) // 20
+    means = x[:nb * 20].reshape(nb, 20).mean(axis=1)
+    se = float(np.std(means, ddof=1) / np.sqrt(nb)) if nb > 1 else float(np.std(x))
+    return float(np.mean(x)), se, len(x)
+
+
+def _preload_reason(pr, model, folds):
+    """Why the model's constant is not a preload of the hinge, or None. A
+    constant moment is also what a force-sensor offset adds: only rests
+    (no drive, so no hinge moment) show the sensor's zero."""
+    z = rest_zero(pr)
+    if z is None:
+        return ("a constant moment is indistinguishable from a force-sensor offset: the recording "
+                "has no rest (zero-drive) stretch that shows the sensor's zero")
+    P = model.coef["P"]
+    se = np.hypot(jackknife_se(lambda c: c["P"], model.coef, folds), z[1])
+    if abs(P - z[0]) < N_SE * se:
+        return (f"P = {P:.4g} is within {N_SE:g} standard errors of what the force sensor reads at "
+                f"rest ({z[0]:.4g}): a sensor offset, not a preload")
+    return None

@@ -156,8 +156,9 @@ def build(result: ex.Result, *, response=None) -> dict:
                         "nrmse": ex.nrmse(pr, result.baseline),
                         "nrmse_heldout": ex.nrmse(pr, result.baseline, base_r)},
            "findings": [], "units": _units(rot)}
-    for k, (trial, before, _) in enumerate(result.steps):
+    for trial, before, _ in result.steps:
         params = term_parameters(trial.term, trial.model, rot)
+        k = trial.round if 0 <= trial.round < len(result.trials) else len(result.trials) - 1
         others = sorted((t for t in result.trials[k] if t.term != trial.term
                          and physics_name(t.term) != physics_name(trial.term)), key=lambda t: -t.gain)
         runner_up = others[0] if others else None
@@ -172,6 +173,10 @@ def build(result: ex.Result, *, response=None) -> dict:
             "heldout_nrmse_before": ex.nrmse(pr, before, before_h),
             "heldout_nrmse_after": ex.nrmse(pr, trial.model, after_h),
             "heldout_gain": trial.gain, "p_value": trial.p, "t": trial.t})
+    out["rejected"] = [{"physics": physics_name(t.term), "reason": why,
+                        "heldout_gain": t.gain, "p_value": t.p,
+                        "parameters": _jsonable(term_parameters(t.term, t.model, rot))}
+                       for t, why in getattr(result, "rejected", [])]
     final = result.final
     fr = ex.heldout_residuals(pr, final)
     out["final"] = {"terms": [physics_name(t) for t in final.terms],
@@ -189,6 +194,10 @@ def build(result: ex.Result, *, response=None) -> dict:
     return out
 
 
+def _jsonable(params):
+    return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in params.items()}
+
+
 def summary(d: dict, source: str) -> str:
     lines = [f"identify explain: {source}",
              f"baseline {'+'.join(d['baseline']['terms'])}: NRMSE {100 * d['baseline']['nrmse']:.2f} % "
@@ -204,6 +213,8 @@ def summary(d: dict, source: str) -> str:
                      f"t = {w['time_s'][0]:.1f}..{w['time_s'][1]:.1f} s; f = {w['frequency_hz']}")
         lines.append(f"   held-out NRMSE {100 * f['heldout_nrmse_before']:.2f} % -> "
                      f"{100 * f['heldout_nrmse_after']:.2f} %")
+    for r in d.get("rejected", []):
+        lines.append(f"not a finding: {r['physics']} - {r['reason']}")
     fin = d["final"]
     lines.append(f"final {'+'.join(fin['terms'])}: NRMSE {100 * fin['nrmse']:.2f} % "
                  f"(held-out {100 * fin['nrmse_heldout']:.2f} %)")
@@ -215,5 +226,10 @@ def summary(d: dict, source: str) -> str:
             lines.append(f"trend: {tr['evidence']} -> indicates {tr['indicates']}")
         elif "exponent" in tr:
             lines.append(f"trend: {tr['evidence']}")
+        per = tr.get("per_frequency")
+        if per:
+            lines.append("   per frequency: " + "; ".join(
+                f"{f:.3g} Hz: C1 {c:.4g}, J {j:.4g}" for f, c, j in
+                zip(per["frequency_hz"], per["C1"], per["J"])))
     lines.append("rule: " + d["rule"])
     return "\n".join(lines)

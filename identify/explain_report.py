@@ -106,7 +106,7 @@ class _Models:
         was accepted (explain.delay_column)."""
         for trial, before, _ in self.result.steps:
             if trial.term == term:
-                return before
+                return trial.built_on if trial.built_on is not None else before
         return None
 
     def _piece_predictions(self, pr, model, delay_full=None):

@@ -118,19 +118,33 @@ def test_cli_explain_bad_model_file(tmp_path):
     assert "Traceback" not in p.stderr
 
 
-def test_table1_trend_indicates_hysteresis():
+def test_table1_trend_is_evidence_not_a_claim():
     """The paper's own observation: per-frequency fits with C1 falling with
-    frequency (Table 1). explain says which physics that trend indicates."""
+    frequency (Table 1). The trend is reported with its per-frequency values;
+    it names hysteresis only when a hysteresis term passes the held-out rule
+    in explain's final model (issue 9: a significant trend of an estimate is
+    not evidence by itself)."""
     from identify.trends import frequency_trends
     rec = make_stepped_sine(params=paper_hinge, levels=LEVELS, sample_rate_hz=2500.0,
                             chain=SensorChain(noise_frac=0.01), seed=51, order=ORDER)
-    tr = frequency_trends(rec, n_boot=10)
-    assert tr["indicates"] == "hysteresis"
-    assert tr["exponent"] == pytest.approx(-0.39, abs=0.08)
-    assert "hysteresis" in tr["evidence"]
+    bare = frequency_trends(rec, n_boot=10)
+    assert bare["exponent"] == pytest.approx(-0.39, abs=0.08)
+    assert bare["significant"] and bare["indicates"] is None
+    assert "no physics named" in bare["evidence"] and "hysteresis" not in bare["evidence"]
+    per = bare["per_frequency"]
+    assert per["frequency_hz"] == pytest.approx([5, 15, 30, 50], rel=0.01)
+    assert per["C1"] == pytest.approx([0.211, 0.131, 0.102, 0.086], rel=0.2)
+    res = explain(rec)
+    tr = frequency_trends(rec, result=res, n_boot=10)
+    if "hysteresis" in res.final.terms:
+        assert tr["indicates"] == "hysteresis" and "passes the held-out rule" in tr["evidence"]
+    else:
+        assert tr["indicates"] is None and "no physics named" in tr["evidence"]
 
 
 def test_no_trend_on_a_single_hinge():
     from identify.trends import frequency_trends
-    tr = frequency_trends(concealed(seed=52), n_boot=10)
+    rec = concealed(seed=52)
+    tr = frequency_trends(rec, result=explain(rec), n_boot=10)
     assert tr["indicates"] is None
+    assert "indicates" not in tr["evidence"] and "hysteresis" not in tr["evidence"]
