@@ -90,7 +90,7 @@ def columns(term: str, ctx: Context, nl=None) -> dict:
     """Columns of ``term`` over the kept samples of all pieces."""
     if term in ctx.delay_cols:
         return {"delay_s": ctx.delay_cols[term]}
-    key = (term, nl if not isinstance(nl, list) else tuple(nl))
+    key = (term, _hashable(nl))
     cacheable = term not in ("parameter_drift",)
     if cacheable and key in ctx.cache:
         return ctx.cache[key]
@@ -101,6 +101,14 @@ def columns(term: str, ctx: Context, nl=None) -> dict:
             ctx.cache.clear()
         ctx.cache[key] = out
     return out
+
+
+def _hashable(nl):
+    if isinstance(nl, dict):
+        return tuple(sorted((k, _hashable(v)) for k, v in nl.items()))
+    if isinstance(nl, list):
+        return tuple(nl)
+    return nl
 
 
 def piece_columns(term, ctx, k, p: Piece, nl):
@@ -137,6 +145,9 @@ def _raw_columns(term, ctx, k, p: Piece, nl):
         t = p.time_s / ctx.duration_s - 0.5
         return {"stiffness_change": elastic_law(nl, q) * t}
     if term == "hysteresis":
+        if isinstance(nl, dict) and nl.get("form") in ("bouc_wen", "iwan"):
+            from .hysteresis import state
+            return {"kh": state(q, qd, nl, periodic=p.periodic)}
         return {"Fh": dahl(q, qd, nl, periodic=p.periodic)}
     if term == "unmodelled_mode":
         return {"mode_inertia": transmitted(p, nl)}

@@ -235,6 +235,8 @@ def solve_normal(A, b):
     diagonal (a tiny ridge keeps an all-but-collinear candidate finite)."""
     d = np.sqrt(np.maximum(np.diag(A), 1e-300))
     An = A / d[:, None] / d[None, :] + 1e-10 * np.eye(len(d))
+    if b.ndim == 2:
+        return np.linalg.solve(An, b / d[:, None]) / d[:, None]
     return np.linalg.solve(An, b / d) / d
 
 
@@ -444,6 +446,9 @@ def candidates(pr: Prepared, model: Model):
     for term in cat.LEFT_OUT:
         if term.name not in have:
             out.append((term.name, term.grid))
+            if term.name == "hysteresis":
+                # The richer loop shapes, chosen over Dahl by held-out evidence.
+                out += [(term.name, "bouc_wen"), (term.name, "iwan")]
     if not any(t.startswith("sensor_delay:") for t in have):
         for chn in pr.channels:
             out.append((f"sensor_delay:{chn}", None))
@@ -499,7 +504,9 @@ def try_term(pr, model, term, grid, base_unit):
         m.nl[term] = {"breaks": model.nl.get("freeplay") if "freeplay" in model.terms else None,
                       **{k: float(c[k]) for k in ("K1", "K2", "K3", "K", "k3") if k in c}}
     at_edge = False
-    if grid is not None:
+    if isinstance(grid, str):
+        m.nl[term], at_edge = _search_family(pr, m, term, grid)
+    elif grid is not None:
         m.nl[term] = _search_nl(pr, m, term, grid)
         # An optimum on the edge of the grid is not located: the data ask for
         # something outside the catalogue entry's range, not for this entry.
@@ -522,7 +529,7 @@ _POSITIVE = {"hysteresis": "Fh", "unmodelled_mode": "mode_inertia", "quadratic_d
 
 
 def _physical(term, coef):
-    key = _POSITIVE.get(term)
+    key = "kh" if term == "hysteresis" and "kh" in coef else _POSITIVE.get(term)
     return key is None or coef.get(key, 0.0) > 0
 
 
@@ -548,6 +555,8 @@ def validity(pr, term, m, folds):
     uncertainty and what the sample rate resolves."""
     c = m.coef
     key = _POSITIVE.get(term)
+    if term == "hysteresis" and "kh" in c:
+        key = "kh"
     if key is not None and not c.get(key, 0.0) > 0:
         return f"its {key} = {c.get(key, 0.0):.3g} is not positive, so it is not {term}"
     se = lambda f: jackknife_se(f, c, folds)
@@ -623,6 +632,111 @@ def _search_nl(pr, m, term, grid):
     return float(np.exp(res.x))
 
 
+def _band_2d(p, Z):
+    """Columns of Z (samples x sets) through the piece's analysis band."""
+    from .spectral import band_gain
+    n = Z.shape[0]
+    if p.periodic:
+        F = np.fft.rfft(Z, axis=0)
+        n_fft = n
+    else:
+        F = np.fft.rfft(np.concatenate([Z, Z[::-1]]), axis=0)
+        n_fft = 2 * n
+    f = np.fft.rfftfreq(n_fft, 1.0 / p.rate_hz)
+    return np.fft.irfft(F * band_gain(f, p.edge_hz)[:, None], n_fft, axis=0)[:n]
+
+
+def _score_sets(pr, X0, A, Xw, r0, w, sets, cache_key=None):
+    """Profiled in-sample cost reduction of each parameter set of a
+    hysteresis form (its element stiffness must come out positive)."""
+    from . import hysteresis as hy
+    ctx = pr.ctx
+    n = len(pr.y)
+    Zc = ctx.cache.get(cache_key) if cache_key is not None else None
+    chunk = max(8, int(1.5e7 // max(n, 1)))
+    score = np.full(len(sets), -np.inf)
+    parts = []
+    for c0 in range(0, len(sets), chunk):
+        part = sets[c0:c0 + chunk]
+        if Zc is not None:
+            Z = Zc[:, c0:c0 + len(part)].astype(float)
+        else:
+            Z = np.concatenate([_band_2d(p, hy.grid_states(p.q, p.qd, part, periodic=p.periodic))[p.keep]
+                                for p in ctx.pieces])
+            parts.append(Z.astype(np.float32))
+        Zp = Z - X0 @ solve_normal(A, Xw.T @ Z)
+        num = (Zp * w[:, None]).T @ r0
+        den = np.einsum("ij,ij->j", Zp * w[:, None], Zp)
+        ok = (num > 0) & (den > 0) & np.all(np.isfinite(Z), axis=0)
+        score[c0:c0 + len(part)] = np.where(ok, num * num / np.where(den > 0, den, 1.0), -np.inf)
+    if cache_key is not None and Zc is None and n * len(sets) <= 2e7:
+        # The first-stage states depend on the recording only: every round reuses them.
+        ctx.cache[cache_key] = np.concatenate(parts, axis=1)
+    return score
+
+
+def _search_family(pr, m, term, form):
+    """A richer hysteresis form: a grid of its parameter sets scored at once
+    by the in-sample cost profiled over the other coefficients (a positive
+    element stiffness only), then two finer local grids around the best.
+    Returns the parameter set and whether the optimum lies on the edge of
+    the searched range."""
+    from . import hysteresis as hy
+    ctx = pr.ctx
+    q_all = ctx.stack("q")
+    q_scale = float(np.std(q_all)) or 1.0
+    radii = hy.iwan_radii(q_all) if form == "iwan" else None
+    sets = hy.family_grid(form, q_scale, radii)
+    base = m.copy()
+    base.terms = [t for t in base.terms if t != term]
+    X0, _ = design(pr, base)
+    w = pr.w if pr.w is not None else np.ones(len(pr.y))
+    Xw = X0 * w[:, None]
+    A = Xw.T @ X0
+    r0 = pr.y - X0 @ solve_normal(A, Xw.T @ pr.y)
+    score = _score_sets(pr, X0, A, Xw, r0, w, sets, cache_key=("family-grid", form))
+    g = int(np.argmax(score))
+    best, best_score = dict(sets[g]), score[g]
+    if form == "bouc_wen":
+        n = best["n"]
+        lo_a, hi_a = 0.1 / q_scale ** n, 30.0 / q_scale ** n
+        for da, dr in ((0.35, 0.2), (0.1, 0.05)):
+            la, rho = np.log(best["a"]), best["d"] / best["a"]
+            local = [{"form": "bouc_wen", "a": float(np.exp(la + x)), "d": float((rho + y) * np.exp(la + x)),
+                      "n": n} for x in np.linspace(-da, da, 7) for y in np.linspace(-dr, dr, 7)]
+            sc = _score_sets(pr, X0, A, Xw, r0, w, local)
+            k = int(np.argmax(sc))
+            if sc[k] > best_score:
+                best, best_score = local[k], sc[k]
+        rho = best["d"] / best["a"]
+        edge = not (lo_a * 1.02 < best["a"] < hi_a / 1.02) or abs(rho) >= hy.RHO_MAX
+    else:
+        for dl, dc in ((0.35, 0.5), (0.1, 0.15)):
+            lr, chi = np.log(best["r_max"]), best["chi"]
+            local = [{"form": "iwan", "r_max": float(np.exp(lr + x)), "chi": float(max(chi + y, -0.9)),
+                      "radii": best["radii"]} for x in np.linspace(-dl, dl, 7) for y in np.linspace(-dc, dc, 7)]
+            sc = _score_sets(pr, X0, A, Xw, r0, w, local)
+            k = int(np.argmax(sc))
+            if sc[k] > best_score:
+                best, best_score = local[k], sc[k]
+        edge = not (radii[4] * 1.02 < best["r_max"] < radii[-1] / 1.02)
+    return best, bool(edge)
+
+
+def _prefer_simple(ok):
+    """Of several accepted hysteresis forms keep one: Dahl unless a richer
+    form gains FORM_MARGIN more held-out error."""
+    from .hysteresis import FORM_MARGIN
+    hys = [t for t in ok if t.term == "hysteresis"]
+    if len(hys) < 2:
+        return ok
+    dahl = [t for t in hys if "Fh" in t.model.coef]
+    best = max(hys, key=lambda t: t.gain)
+    if dahl and best.gain < dahl[0].gain + FORM_MARGIN:
+        best = dahl[0]
+    return [t for t in ok if t.term != "hysteresis"] + [best]
+
+
 @dataclass
 class Result:
     prepared: Prepared
@@ -653,7 +767,7 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
         for t in trials:
             t.round = i
         rounds.append(trials)
-        ok = [t for t in trials if t.accepted]
+        ok = _prefer_simple([t for t in trials if t.accepted])
         if not ok:
             break
         best = max(ok, key=lambda t: t.gain)

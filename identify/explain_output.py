@@ -27,9 +27,21 @@ def term_parameters(term: str, model: ex.Model, rotational: bool) -> dict:
         return {"k3": c["k3"]}
     if term == "quadratic_damping":
         return {"c2": c["c2"]}
+    if term == "hysteresis" and isinstance(model.nl["hysteresis"], dict):
+        nl = model.nl["hysteresis"]
+        kh = c["kh"]
+        if nl["form"] == "bouc_wen":
+            n = nl["n"]
+            return {"form": "bouc_wen", "alpha": kh, "beta_gamma": nl["a"] * kh ** (1 - n),
+                    "beta_delta": nl["d"] * kh ** (1 - n), "n": n,
+                    "model": "Bouc-Wen: z' = alpha*q' - beta*(gamma*|q'|*|z|^(n-1)*z + delta*q'*|z|^n), "
+                             "moment z (only beta*gamma and beta*delta are identifiable)"}
+        return {"form": "iwan", "k_iwan": kh, "slip_max": nl["r_max"], "density_exponent": nl["chi"],
+                "model": "Iwan/Masing: parallel Jenkins elements of equal stiffness, slip displacements "
+                         "spread over (0, slip_max] with density ~ r^density_exponent; total stiffness k_iwan"}
     if term == "hysteresis":
         rate = model.nl["hysteresis"]
-        return {"Fh": c["Fh"], "pre_sliding_stiffness": c["Fh"] * rate, "rate_per_unit": rate,
+        return {"form": "dahl", "Fh": c["Fh"], "pre_sliding_stiffness": c["Fh"] * rate, "rate_per_unit": rate,
                 "model": "Dahl: dz/dq = rate*(1 - z*sign(q')), moment Fh*z"}
     if term == "parameter_drift":
         return {"stiffness_change": c["stiffness_change"]}
@@ -117,7 +129,8 @@ def param_units(rotational: bool) -> dict:
     else:
         q, f, J = "m", "N", "kg"
     return {"k3": f"{f}/{q}³", "c2": f"{f}·s²/{q}²", "Fh": f, "pre_sliding_stiffness": f"{f}/{q}",
-            "rate_per_unit": f"1/{q}", "frequency_hz": "Hz", "modal_inertia": J, "mode_inertia": J,
+            "rate_per_unit": f"1/{q}", "frequency_hz": "Hz", "alpha": f"{f}/{q}", "k_iwan": f"{f}/{q}",
+            "slip_max": q, "density_exponent": "", "n": "", "modal_inertia": J, "mode_inertia": J,
             "s1": q, "s2": q, "K1": f"{f}/{q}", "K2": f"{f}/{q}", "K3": f"{f}/{q}", "K": f"{f}/{q}",
             "Fc": f, "C1": f"{f}·s/{q}", "P": f, "J": J}
 

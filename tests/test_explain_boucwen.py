@@ -1,0 +1,48 @@
+"""identify explain on the Bouc-Wen hysteretic benchmark (Noel & Schoukens
+2016), rebuilt from its published equations by fixtures/make_boucwen.py:
+from a linear baseline the only missing physics is hysteresis, and its loop
+is Bouc-Wen's, not Dahl's."""
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "fixtures"))
+import make_boucwen  # noqa: E402
+
+from identify.explain import explain  # noqa: E402
+from identify.explain_output import build  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def multisine():
+    rec = make_boucwen.recording("multisine", periods=2, seed=3)
+    return build(explain(rec, baseline="linear"))
+
+
+def test_boucwen_multisine_gives_hysteresis_alone(multisine):
+    f = multisine["findings"]
+    assert [x["physics"] for x in f] == ["hysteresis"], [(x["physics"], x["heldout_gain"]) for x in f]
+    p = f[0]["parameters"]
+    assert p["form"] == "bouc_wen"
+    # The published alpha = 5e4 N/m, beta*gamma = 800 1/m, beta*delta = -1100 1/m.
+    assert p["alpha"] == pytest.approx(5e4, rel=0.15)
+    assert p["beta_gamma"] == pytest.approx(800.0, rel=0.2)
+    assert p["beta_delta"] == pytest.approx(-1100.0, rel=0.2)
+    assert p["n"] == 1.0
+    assert f[0]["heldout_nrmse_after"] < 0.5 * f[0]["heldout_nrmse_before"]
+
+
+def test_boucwen_form_is_chosen_over_dahl_by_heldout_evidence(multisine):
+    assert "Bouc-Wen" in multisine["findings"][0]["parameters"]["model"]
+    # No other physics is a finding: what else improved is reported as rejected, with a reason.
+    for r in multisine["rejected"]:
+        assert r["physics"] != "hysteresis" and r["reason"]
+
+
+def test_boucwen_sweep_gives_hysteresis_alone():
+    rec = make_boucwen.recording("sweep", sweep_s=12.0, seed=4)
+    f = build(explain(rec, baseline="linear"))["findings"]
+    assert [x["physics"] for x in f] == ["hysteresis"], [(x["physics"], x["heldout_gain"]) for x in f]
+    assert f[0]["parameters"]["form"] == "bouc_wen"
