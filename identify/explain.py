@@ -762,7 +762,17 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
     base_unit = unit_mse(pr, heldout_residuals(pr, model))
     cur_unit = base_unit
     steps, rounds = [], []
-    for i in range(max_terms):
+    if base.fixed:
+        # A simulation with wrong numbers is the commonest reason it and a
+        # recording differ: first ask whether refitting the model's own
+        # parameters explains the mismatch, then search physics on top.
+        tr = parameter_error_trial(pr, base, base_unit)
+        rounds.append([tr])
+        tr.round = 0
+        if tr.accepted:
+            steps.append((tr, base, base_unit))
+            model, cur_unit = tr.model, tr.unit_mse
+    for i in range(len(rounds), len(rounds) + max_terms):
         trials = [try_term(pr, model, term, grid, cur_unit) for term, grid in candidates(pr, model)]
         for t in trials:
             t.round = i
@@ -781,7 +791,7 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
         steps.append((best, model, cur_unit))
         model, cur_unit = best.model, best.unit_mse
     rejected = _refused_in_rounds(rounds, steps)
-    model, steps, dropped = eliminate(pr, model, steps)
+    model, steps, dropped = eliminate(pr, model, steps, base)
     rejected += dropped
     # A linear baseline's offset is only a constant; once free play is
     # found it is the hinge's preload, and it is named when the data need it:
@@ -815,9 +825,81 @@ def _refused_in_rounds(rounds, steps):
     return [(t, t.reason) for t in sorted(best.values(), key=lambda t: -t.gain)]
 
 
-def _without(pr, model, term):
+def parameter_error_trial(pr, base, base_unit):
+    """The fixed model with its own parameters refitted (break points
+    refined from the given ones), scored by the rule against the model as
+    given; the parameters that are off are named in ``nl["parameter_error"]``."""
+    free = fit(pr, Model(list(base.terms), dict(base.nl)), refine_breaks=True)
+    r, folds = heldout_fit(pr, free)
+    tr = _trial("parameter_error", free, unit_mse(pr, r), base_unit)
+    free.nl["parameter_error"] = _parameter_changes(pr, base, free, folds)
+    return tr
+
+
+def _parameter_changes(pr, base, free, folds):
+    """Which of the model's parameters are off and by how much: a parameter
+    is named when its refitted value differs from the given one beyond
+    N_SE jackknife errors AND correcting it alone (the others as given)
+    lowers the in-sample error by the rule's gain."""
+    rot = pr.ctx.rotational
+    um0 = unit_mse(pr, residual(pr, base))
+    vals = {k: v for k, v in free.coef.items() if k in base.coef}
+    if "freeplay" in base.nl and "freeplay" in free.nl:
+        vals["s1"], vals["s2"] = free.nl["freeplay"]
+    given = dict(base.coef)
+    if "freeplay" in base.nl:
+        given["s1"], given["s2"] = base.nl["freeplay"]
+    changes, gains = {}, {}
+    for k, v1 in vals.items():
+        v0 = given[k]
+        one = base.copy()
+        if k in ("s1", "s2"):
+            s1, s2 = one.nl["freeplay"]
+            one.nl["freeplay"] = (v1, s2) if k == "s1" else (s1, v1)
+            se = 0.0    # break points are not refitted per fold
+        else:
+            one.coef[k] = v1
+            one.fixed[k] = v1
+            se = jackknife_se(lambda c, k=k: c[k], free.coef, folds)
+        gains[k] = float(np.mean(1.0 - unit_mse(pr, residual(pr, one)) / np.maximum(um0, 1e-300)))
+        _update_context(pr, base)
+        rel = (v1 - v0) / abs(v0) if v0 != 0 and k not in ("s1", "s2", "P") else None
+        changes[k] = {"model": float(v0), "refit": float(v1), "relative": rel,
+                      "significant": bool(abs(v1 - v0) > N_SE * se), "gain_alone": gains[k]}
+    off = [k for k, c in changes.items() if c["significant"] and c["gain_alone"] >= MIN_GAIN]
+    if not off and changes:
+        off = [max(changes, key=lambda k: changes[k]["gain_alone"])]
+    off.sort(key=lambda k: -changes[k]["gain_alone"])
+    words = []
+    for i, k in enumerate(off):
+        c = changes[k]
+        d = c["refit"] - c["model"]
+        way = "higher" if d > 0 else "lower"
+        tail = " than the model's" if i == 0 else ""
+        if c["relative"] is not None:
+            words.append(f"{k} is {100 * abs(c['relative']):.1f} % {way}{tail}" if i == 0
+                         else f"{k} {100 * abs(c['relative']):.1f} % {way}")
+        elif k in ("s1", "s2"):
+            scale, u = (1e3, "mrad") if rot else (1e3, "mm")
+            words.append(f"{k} {'is ' if i == 0 else ''}{scale * abs(d):.2f} {u} {way}{tail}")
+        else:
+            words.append(f"{k} {'is ' if i == 0 else ''}{abs(d):.3g} {'N·m' if rot else 'N'} {way}{tail}")
+    return {"off": off, "summary": ", ".join(words), "changes": changes}
+
+
+def _without(pr, model, term, base=None):
     """The model refitted without ``term`` (a free play falls back to the
-    linear stiffness it replaced)."""
+    linear stiffness it replaced; without ``parameter_error`` the baseline's
+    parameters are used as given again)."""
+    if term == "parameter_error":
+        m = model.copy()
+        m.fixed = dict(base.fixed)
+        for k in ("freeplay",):
+            if k in base.nl:
+                m.nl[k] = base.nl[k]
+        m.nl.pop("parameter_error", None)
+        m.coef = {}
+        return fit(pr, m)
     m = model.copy()
     m.terms = [t for t in m.terms if t != term]
     m.nl.pop(term, None)
@@ -827,7 +909,7 @@ def _without(pr, model, term):
     return fit(pr, m)
 
 
-def eliminate(pr, model, steps):
+def eliminate(pr, model, steps, base=None):
     """Backward elimination: every finding must survive removal from the
     final model - dropping it must cost the rule's held-out gain with the
     rule's significance, and its parameters in the final model must still be
@@ -843,7 +925,7 @@ def eliminate(pr, model, steps):
         um = unit_mse(pr, r)
         tests = {}
         for term in live:
-            without = _without(pr, model, term)
+            without = _without(pr, model, term, base)
             um_w = unit_mse(pr, heldout_residuals(pr, without))
             tr = _trial(term, model, um, um_w)
             tr.reason = validity(pr, term, model, folds)

@@ -23,6 +23,10 @@ def physics_name(term: str) -> str:
 
 def term_parameters(term: str, model: ex.Model, rotational: bool) -> dict:
     c = model.coef
+    if term == "parameter_error":
+        pe = model.nl.get("parameter_error", {})
+        return {"off": pe.get("off", []), "summary": pe.get("summary", ""),
+                "changes": pe.get("changes", {})}
     if term == "cubic_stiffness":
         return {"k3": c["k3"]}
     if term == "quadratic_damping":
@@ -113,6 +117,10 @@ def _piece_of_unit(pr):
 
 
 def evidence(trial: ex.Trial, n_units: int, params: dict, runner_up=None, *, rotational=True) -> str:
+    if trial.term == "parameter_error":
+        return (f"Refitting the model's own parameters lowers the held-out restoring-force error by "
+                f"{100 * trial.gain:.1f} % on average over {n_units} held-out units "
+                f"(sign-flip p = {trial.p:.1g}): {params['summary']}.")
     text = (f"Adding {physics_name(trial.term)} lowers the held-out restoring-force error by "
             f"{100 * trial.gain:.1f} % on average over {n_units} held-out units "
             f"(sign-flip p = {trial.p:.1g}); " + params_text(params, param_units(rotational)))
@@ -153,6 +161,8 @@ def fmt_param(name, v, units) -> str:
 def params_text(params: dict, units) -> str:
     """A finding's parameters as one line with their units (terminal, JSON
     evidence and report alike)."""
+    if "summary" in params and "changes" in params:
+        return params["summary"]
     p = dict(params)
     p.pop("model", None)
     head = f"{p.pop('channel')} channel: " if "channel" in p else ""
