@@ -77,6 +77,7 @@ def where(pr: ex.Prepared, before: ex.Model, after: ex.Model) -> dict:
     and excitation frequency."""
     r0 = ex.residual(pr, before)
     r1 = ex.residual(pr, after)
+    _res_cache.update(r0=r0, r1=r1)
     gain = r0 * r0 - r1 * r1
     q, qd = pr.ctx.stack("q"), pr.ctx.stack("qd")
     # State: which third of the position range and of |rate| gains most.
@@ -100,8 +101,169 @@ def where(pr: ex.Prepared, before: ex.Model, after: ex.Model) -> dict:
     freqs = sorted({round(float(pr.segments[piece_of_unit[k]].frequency_hz), 3) for k in chosen
                     if pr.segments[piece_of_unit[k]] is not None
                     and np.isfinite(pr.segments[piece_of_unit[k]].frequency_hz)})
-    return {"state": f"{qr}, {vr} ({u['q']}, {u['qd']})", "segments": segs,
-            "time_s": [float(min(times)), float(max(times))], "frequency_hz": freqs}
+    out = {"state": f"{qr}, {vr} ({u['q']}, {u['qd']})", "segments": segs,
+           "time_s": [float(min(times)), float(max(times))], "frequency_hz": freqs}
+    out["state_range"] = {"q": _gain_quantiles(q, gain), "qd": _gain_quantiles(qd, gain)}
+    raw = [k for k, p in enumerate(pr.ctx.pieces) if not p.periodic]
+    if raw:
+        loc = locate_raw(pr, gain, raw)
+        out.update(loc)
+        if loc.get("time_spans_s"):
+            spans = loc["time_spans_s"]
+            periodic_t = [pr.ctx.pieces[piece_of_unit[k]].time_s for k in chosen
+                          if pr.ctx.pieces[piece_of_unit[k]].periodic]
+            lo = min([a for a, _ in spans] + periodic_t)
+            hi = max([b for _, b in spans] + periodic_t)
+            out["time_s"] = [float(lo), float(hi)]
+    elif freqs:
+        out["frequency_range_hz"] = [min(freqs), max(freqs)]
+        out["frequency_basis"] = "dwell frequencies"
+    return out
+
+
+def _gain_quantiles(x, gain, lo=0.1, hi=0.9):
+    """The range of x holding the middle 80 % of the positive improvement."""
+    g = np.maximum(gain, 0.0)
+    if not g.sum() > 0:
+        return [float(np.min(x)), float(np.max(x))]
+    o = np.argsort(x)
+    c = np.cumsum(g[o]) / g.sum()
+    return [float(x[o][np.searchsorted(c, lo)]), float(x[o][min(np.searchsorted(c, hi), len(o) - 1)])]
+
+
+def _sample_times(pr, k):
+    p = pr.ctx.pieces[k]
+    idx = np.flatnonzero(p.keep)
+    start = p.time_s - len(p.q) / (2 * p.rate_hz)
+    return start + idx / p.rate_hz
+
+
+def locate_raw(pr, gain, raw, n_windows=64, share=0.5):
+    """Where in a long record (sweep, random, multisine) the improvement
+    lies, from the residual itself: the time spans that hold ``share`` of
+    it (windows of 1/64 of the record, best first, merged when adjacent),
+    the excitation frequencies there (a sweep's instantaneous frequency) or
+    the band of the residual spectrum the improvement comes from."""
+    offs = np.cumsum([0] + [int(p.keep.sum()) for p in pr.ctx.pieces])
+    t = np.concatenate([_sample_times(pr, k) for k in raw])
+    g = np.concatenate([gain[offs[k]:offs[k + 1]] for k in raw])
+    if len(t) < 10 or not np.any(g > 0):
+        return {}
+    t0, t1 = float(t.min()), float(t.max())
+    edges = np.linspace(t0, t1, n_windows + 1)
+    b = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, n_windows - 1)
+    gw = np.bincount(b, g, minlength=n_windows)
+    total = np.sum(np.maximum(gw, 0))
+    order = np.argsort(gw)[::-1]
+    chosen = np.zeros(n_windows, bool)
+    acc = 0.0
+    for j in order:
+        if gw[j] <= 0 or acc >= share * total:
+            break
+        chosen[j] = True
+        acc += gw[j]
+    spans = []
+    j = 0
+    while j < n_windows:
+        if chosen[j]:
+            k = j
+            while k + 1 < n_windows and (chosen[k + 1] or (k + 2 < n_windows and chosen[k + 2])):
+                k += 1
+            spans.append([float(edges[j]), float(edges[k + 1])])
+            j = k + 1
+        else:
+            j += 1
+    out = {"time_spans_s": spans, "time_share": float(acc / total) if total > 0 else 0.0}
+    kinds = {pr.segments[k].kind for k in raw if pr.segments[k] is not None}
+    if kinds == {"sweep"}:
+        fr = _sweep_frequencies(pr, raw, spans)
+        if fr is not None:
+            out["span_frequencies_hz"] = fr
+            out["frequency_range_hz"] = [min(a for a, _ in fr), max(b for _, b in fr)]
+            out["frequency_basis"] = "sweep instantaneous frequency"
+            return out
+    band = _residual_band(pr, raw, offs)
+    if band is not None:
+        out["frequency_range_hz"] = band
+        out["frequency_basis"] = "band of the residual spectrum the improvement comes from"
+    return out
+
+
+def _sweep_frequencies(pr, raw, spans):
+    """The drive's instantaneous frequency (phase slope of its analytic
+    signal, smoothed) over the chosen spans."""
+    from scipy.signal import hilbert
+    vals = []
+    for k in raw:
+        p = pr.ctx.pieces[k]
+        x = p.load - np.mean(p.load)
+        if len(x) < 64:
+            continue
+        ph = np.unwrap(np.angle(hilbert(x)))
+        n_w = max(16, len(x) // 200)
+        f = np.gradient(ph) * p.rate_hz / (2 * np.pi)
+        f = np.convolve(f, np.ones(n_w) / n_w, mode="same")
+        t = p.time_s - len(x) / (2 * p.rate_hz) + np.arange(len(x)) / p.rate_hz
+        for a, b in spans:
+            sel = (t >= a) & (t <= b)
+            sel[:n_w] = sel[-n_w:] = False
+            if sel.any():
+                vals.append(np.quantile(f[sel], [0.05, 0.95]))
+    if not vals:
+        return None
+    return [[float(max(lo, 0.0)), float(hi)] for lo, hi in vals]
+
+
+def _residual_band(pr, raw, offs, share=0.5):
+    """The narrowest-by-quantiles band (25th to 75th percentile of the
+    spectral reduction) where the residual's power falls."""
+    from scipy.signal import welch
+    red = None
+    for k in raw:
+        p = pr.ctx.pieces[k]
+        r0 = _res_cache.get("r0")
+        r1 = _res_cache.get("r1")
+        if r0 is None:
+            return None
+        a, b = r0[offs[k]:offs[k + 1]], r1[offs[k]:offs[k + 1]]
+        if len(a) < 64:
+            continue
+        nps = min(1024, len(a) // 4)
+        f, P0 = welch(a, fs=p.rate_hz, nperseg=nps)
+        _, P1 = welch(b, fs=p.rate_hz, nperseg=nps)
+        d = np.maximum(P0 - P1, 0.0)
+        red = (f, d) if red is None or len(red[0]) != len(f) else (f, red[1] + d)
+    if red is None or not red[1].sum() > 0:
+        return None
+    f, d = red
+    c = np.cumsum(d) / d.sum()
+    return [float(f[np.searchsorted(c, 0.5 - share / 2)]), float(f[min(np.searchsorted(c, 0.5 + share / 2), len(f) - 1)])]
+
+
+_res_cache = {}
+
+
+def where_text(w) -> str:
+    """The location of a finding in one line."""
+    parts = [w["state"]]
+    if w.get("span_frequencies_hz"):
+        parts.append("t = " + ", ".join(f"{a:.1f}..{b:.1f} s ({fa:.3g}..{fb:.3g} Hz)" for (a, b), (fa, fb)
+                                        in list(zip(w["time_spans_s"], w["span_frequencies_hz"]))[:6])
+                     + (" ..." if len(w["time_spans_s"]) > 6 else "")
+                     + f" ({100 * w.get('time_share', 0):.0f} % of the improvement)")
+    elif w.get("time_spans_s"):
+        parts.append("t = " + ", ".join(f"{a:.1f}..{b:.1f} s" for a, b in w["time_spans_s"][:6])
+                     + (" ..." if len(w["time_spans_s"]) > 6 else "")
+                     + f" ({100 * w.get('time_share', 0):.0f} % of the improvement)")
+    else:
+        parts.append(f"segments {w['segments'][:12]}{'...' if len(w['segments']) > 12 else ''}")
+        parts.append(f"t = {w['time_s'][0]:.1f}..{w['time_s'][1]:.1f} s")
+    if w.get("frequency_range_hz"):
+        lo, hi = w["frequency_range_hz"]
+        parts.append(f"f = {lo:.3g}..{hi:.3g} Hz ({w.get('frequency_basis', '')})")
+    elif w.get("frequency_hz"):
+        parts.append(f"f = {w['frequency_hz']}")
+    return "; ".join(parts)
 
 
 def _piece_of_unit(pr):
@@ -231,9 +393,7 @@ def summary(d: dict, source: str) -> str:
     for i, f in enumerate(d["findings"], 1):
         lines.append(f"{i}. {f['physics']}: {f['evidence']}")
         w = f["where"]
-        lines.append(f"   where: {w['state']}; segments {w['segments'][:12]}"
-                     f"{'...' if len(w['segments']) > 12 else ''}; "
-                     f"t = {w['time_s'][0]:.1f}..{w['time_s'][1]:.1f} s; f = {w['frequency_hz']}")
+        lines.append(f"   where: {where_text(w)}")
         lines.append(f"   held-out NRMSE {100 * f['heldout_nrmse_before']:.2f} % -> "
                      f"{100 * f['heldout_nrmse_after']:.2f} %")
     for r in d.get("rejected", []):

@@ -968,6 +968,11 @@ def summary_markdown(rec, result, d: dict, figures: list[str]) -> str:
                              "trend) and against excitation frequency (frequency dependence).",
         "residual_spectrum.png": "Harmonic amplitudes of the residual over the averaged cycle (Welch PSD "
                                  "for raw stretches): which harmonics and frequencies the finding removes.",
+        "where.png": "Where each finding's improvement lies along the record (shaded time spans) and in "
+                     "frequency (the sweep's instantaneous frequency there, or the band of the residual "
+                     "spectrum it removes).",
+        "hysteresis_loop.png": "The hysteresis element's moment against position: the fitted loop of the "
+                               "form that won, over the measured one (final residual plus the element).",
         "response.png": "Recorded moment of representative segments simulated through baseline and final "
                         "model, against the recorded response; right, the error averaged over cycles.",
     }
@@ -982,8 +987,96 @@ def summary_markdown(rec, result, d: dict, figures: list[str]) -> str:
 
 # --------------------------------------------------------------------------
 
+def plot_where(M: _Models, d: dict, path: Path) -> Path:
+    """Where in a long record the findings lie: the residual's RMS along
+    time (windows) and its spectrum, baseline and final, with each
+    finding's time spans and frequency range shaded."""
+    from scipy.signal import welch
+    plt = _plt()
+    pr = M.pr
+    lab = axis_labels(pr.ctx.rotational)
+    raw = [k for k, p in enumerate(pr.ctx.pieces) if not p.periodic]
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(13.5, 9.0))
+    offs = np.cumsum([0] + [int(p.keep.sum()) for p in pr.ctx.pieces])
+    from .explain_output import _sample_times
+    colours = ["tab:green", "tab:purple", "tab:red", "tab:brown"]
+    for key, colour, name in M.series():
+        r = M.r[key]
+        t = np.concatenate([_sample_times(pr, k) for k in raw])
+        x = np.concatenate([r[offs[k]:offs[k + 1]] for k in raw])
+        edges = np.linspace(t.min(), t.max(), 129)
+        b = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, 127)
+        rms = np.sqrt(np.bincount(b, x * x, minlength=128) / np.maximum(np.bincount(b, minlength=128), 1))
+        ax.step(edges[:-1], rms, where="post", color=colour, lw=1.4, label=name)
+        nps = min(1024, max(64, len(x) // 8))
+        f, P = welch(x, fs=pr.ctx.pieces[raw[0]].rate_hz, nperseg=nps)
+        ax2.semilogy(f[1:], P[1:], color=colour, lw=1.2, label=name)
+    for i, fnd in enumerate(d.get("findings", [])):
+        w = fnd["where"]
+        c = colours[i % len(colours)]
+        for j, (a, b_) in enumerate(w.get("time_spans_s", [])):
+            ax.axvspan(a, b_, color=c, alpha=0.18, lw=0, label=f"{fnd['physics']}: where the improvement lies"
+                       if j == 0 else None)
+        if w.get("frequency_range_hz"):
+            lo, hi = w["frequency_range_hz"]
+            ax2.axvspan(lo, hi, color=c, alpha=0.18, lw=0,
+                        label=f"{fnd['physics']}: {w.get('frequency_basis', '')}")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(f"RMS residual [{lab['f_unit']}] (1/128 of the record)")
+    ax.set_title("residual along the record; shaded: the spans that hold half of each finding's improvement",
+                 fontsize=10, loc="left")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=9, loc="upper right")
+    ax2.set_xlabel("frequency [Hz]")
+    ax2.set_ylabel(f"residual PSD [({lab['f_unit']})$^2$/Hz]")
+    ax2.set_title("residual spectrum; shaded: the excitation frequencies (sweep) or the band where each "
+                  "finding removes residual", fontsize=10, loc="left")
+    ax2.grid(True, alpha=0.3, which="both")
+    ax2.legend(fontsize=9, loc="upper right")
+    fig.suptitle(f"Where the findings lie in time and frequency (residual {lab['f_name']})", fontsize=12.5)
+    fig.subplots_adjust(left=0.08, right=0.98, top=0.92, bottom=0.07, hspace=0.3)
+    return _save_fig(fig, path)
+
+
+def plot_hysteresis_loop(M: _Models, d: dict, path: Path) -> Path:
+    """The hysteresis element's moment against position along the record:
+    the loop of the form that won, and the measured loop it explains (the
+    final model's residual with the element added back)."""
+    plt = _plt()
+    pr = M.pr
+    lab = axis_labels(pr.ctx.rotational)
+    fin = M.final
+    cols = cat.columns("hysteresis", pr.ctx, fin.nl["hysteresis"])
+    (name, col), = cols.items()
+    elem = fin.coef[name] * col
+    q = pr.ctx.stack("q")
+    meas = M.r["after"] + elem
+    # The loop is thin beside the element's elastic part: draw it about
+    # its secant stiffness, which the linear stiffness trades with anyway.
+    k_sec = float(np.dot(elem, q) / max(np.dot(q, q), 1e-300))
+    elem = elem - k_sec * q
+    meas = meas - k_sec * q
+    fig, ax = plt.subplots(1, 1, figsize=(10.5, 7.0))
+    n = len(q)
+    sel = np.arange(0, n, max(1, n // 6000))
+    ax.scatter(q[sel], meas[sel], s=4, color="0.6", alpha=0.4, lw=0,
+               label="measured: final-model residual + element")
+    ax.plot(q[sel], elem[sel], ".", ms=2.5, color=C_AFTER, label="fitted element")
+    f = next((x for x in d.get("findings", []) if x["physics"] == "hysteresis"), None)
+    form = f["parameters"].get("form", "dahl") if f else "dahl"
+    ax.set_xlabel(lab["theta"])
+    ax.set_ylabel(f"hysteretic {lab['f_name']} minus its secant stiffness × position [{lab['f_unit']}]")
+    ax.set_title(f"hysteresis loop, form chosen by held-out evidence: {form}", fontsize=11, loc="left")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=9)
+    fig.subplots_adjust(left=0.11, right=0.97, top=0.92, bottom=0.1)
+    return _save_fig(fig, path)
+
+
 def write_report(rec, result: ex.Result, d: dict, out_dir) -> list[Path]:
-    """Write the four figures and summary.md into ``out_dir``; return their paths."""
+    """Write the figures and summary.md into ``out_dir``; return their paths:
+    residual map, time, spectrum and response always; where.png for long
+    records with findings; hysteresis_loop.png with a hysteresis finding."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     M = _Models(result)
@@ -991,6 +1084,10 @@ def write_report(rec, result: ex.Result, d: dict, out_dir) -> list[Path]:
              plot_residual_time(M, out / "residual_time.png"),
              plot_residual_spectrum(M, out / "residual_spectrum.png"),
              plot_response(M, rec, out / "response.png", d)]
+    if d.get("findings") and any(not p.periodic for p in M.pr.ctx.pieces):
+        paths.append(plot_where(M, d, out / "where.png"))
+    if "hysteresis" in M.final.terms and any(f["physics"] == "hysteresis" for f in d.get("findings", [])):
+        paths.append(plot_hysteresis_loop(M, d, out / "hysteresis_loop.png"))
     text = summary_markdown(rec, result, d, [p.name for p in paths])
     paths.append(_write_text(out / "summary.md", text))
     return paths

@@ -63,7 +63,7 @@ def test_concealed_effect_is_named_first_and_alone(case, kw, physics, param, tru
         assert f[0]["parameters"]["channel"] == "displacement"
     for key in ("evidence", "where", "nrmse_before", "nrmse_after"):
         assert key in f[0]
-    assert set(f[0]["where"]) == {"state", "segments", "time_s", "frequency_hz"}
+    assert set(f[0]["where"]) >= {"state", "segments", "time_s", "frequency_hz", "state_range"}
 
 
 @pytest.mark.parametrize("noise,fs", [(0.005, 2500.0), (0.02, 2500.0), (0.01, 5000.0)])

@@ -9,7 +9,10 @@ from identify.explain import explain
 from identify.explain_output import build
 from identify.load import load_recording
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "datasets"
+# Beside the project (../shared/datasets), or beside a worktree of it.
+_HERE = Path(__file__).resolve()
+DATA = next((d / "shared" / "datasets" for d in _HERE.parents[2:4]
+             if (d / "shared" / "datasets").exists()), _HERE.parents[2] / "shared" / "datasets")
 
 
 def need(path):
