@@ -287,18 +287,187 @@ def sindy_label(terms):
     return SINDY_NAME.get(terms[0][0], "unattributed")
 
 
+
+# --------------------------------------------------------------------------
+# The form-error population: an independent simulator (identify.formsim)
+# whose baseline differs in form from Eq. 3 and whose chain differs from ours
+# --------------------------------------------------------------------------
+
+FORM_LAWS = ("coulomb", "stiction", "stribeck", "tanh", "arctan")
+FORM_DWELL_S = 0.5          # recorded part of each dwell (shorter than the paper's, for time)
+GAP = 0.0194 + 0.0048       # s2 - s1 of Table 1's average hinge [rad]
+
+
+def form_plan(n, seed, null_share):
+    """Recordings of the form population: each draws its own departures
+    from Eq. 3 and from our chain (seeded per recording)."""
+    n_null = int(round(n * null_share))
+    kinds = ["null"] * n_null + [ENTRIES[k % len(ENTRIES)] for k in range(n - n_null)]
+    np.random.default_rng([seed, 7]).shuffle(kinds)
+    specs = []
+    for i, kind in enumerate(kinds):
+        r = np.random.default_rng([seed, 7, i])
+        law = str(r.choice(FORM_LAWS))
+        spec = dict(population="form", i=i, kind=kind, noise=float(r.uniform(*NOISE)),
+                    fs=float(r.choice(RATES)), order=[int(v) for v in r.permutation(N_SEG)],
+                    noise_seed=200_000 * seed + i,
+                    target=0.0 if kind == "null" else float(np.exp(r.uniform(*np.log(SIZE)))),
+                    sign=float(r.choice([-1.0, 1.0])),
+                    hyst_rate=float(np.exp(r.uniform(*np.log(HYST_RATE)))),
+                    mode_hz=float(np.exp(r.uniform(*np.log(MODE_HZ)))),
+                    law=law,
+                    # static over kinetic friction, and the law's velocity scale [rad/s]
+                    fs_ratio=float(r.uniform(1.1, 1.5)) if law in ("stiction", "stribeck") else 1.0,
+                    vs=(float(np.exp(r.uniform(np.log(0.005), np.log(0.05)))) if law == "stribeck" else
+                        float(np.exp(r.uniform(np.log(0.001), np.log(0.01)))) if law in ("tanh", "arctan")
+                        else 0.0),
+                    stop_width=float(r.uniform(0.05, 0.25) * GAP) if r.random() < 0.5 else 0.0,
+                    adc=str(r.choice(["sigma_delta", "analog"])),
+                    iepe_force=float(np.exp(r.uniform(np.log(0.003), np.log(0.03)))) if r.random() < 0.5 else 0.0,
+                    iepe_acc=float(np.exp(r.uniform(np.log(0.05), np.log(0.5)))) if r.random() < 0.5 else 0.0,
+                    laser_lp=float(np.exp(r.uniform(np.log(2000.0), np.log(8000.0)))) if r.random() < 0.5 else 0.0)
+        specs.append(spec)
+    return specs
+
+
+def form_recording(spec, cache=None):
+    """(recording, truth, size) for one spec, from the cache when there."""
+    import pickle
+
+    path = None
+    if cache:
+        path = os.path.join(cache, f"form_{spec['noise_seed']}_{spec['kind']}.pkl")
+        if os.path.exists(path):
+            with open(path, "rb") as fh:
+                return pickle.load(fh)
+    from identify import formsim as F
+
+    h0 = paper_hinge()
+    fs, kind = spec["fs"], spec["kind"]
+    drive = F.stepped_sine(PAPER_FREQUENCIES_HZ, LEVELS, order=spec["order"],
+                           min_duration_s=FORM_DWELL_S, settle_s=0.2, rest_s=0.1)
+    n = int(np.floor(drive.duration_s * fs))
+    moment = drive.vector(np.arange(n) / fs)
+    labels = np.full(n, -1)
+    for k, _, ta, tb, _, _ in drive.segments:
+        labels[int(np.ceil(ta * fs)):int(np.floor(tb * fs))] = k
+    truth, conc = {}, F.Concealed()
+    if kind != "null":
+        # Aimed on Eq. 3's own trajectory (the project's simulator, fast):
+        # the achieved size is measured on the form simulator's below.
+        aim = simulate_hinge(moment, fs, h0, oversample=4)
+        truth, extra, delays = design_extra(spec, h0, aim, moment, labels)
+        e = extra or ExtraTerms()
+        conc = F.Concealed(k3=e.k3, c2=e.c2, dahl_moment=e.hysteresis_moment,
+                           dahl_stiffness=e.hysteresis_stiffness, drift=e.stiffness_change,
+                           mode_hz=e.mode_frequency_hz, mode_inertia=e.mode_inertia,
+                           mode_zeta=e.mode_damping_ratio, delay_s=dict(delays))
+    hinge = F.FormHinge.from_params(h0, friction=spec["law"], Fs=spec["fs_ratio"] * h0.Fc,
+                                    vs=spec["vs"], stop_width=spec["stop_width"])
+    iepe = {k: v for k, v in (("force", spec["iepe_force"]), ("acceleration", spec["iepe_acc"])) if v}
+    laser = min(spec["laser_lp"], 0.4 * fs * 8)
+    chain = F.FormChain(adc=spec["adc"], iepe_hz=iepe, laser_lp_hz=laser, noise_frac=spec["noise"])
+    rec, tr = F.simulate(hinge, drive, sample_rate_hz=fs, oversample=8, chain=chain, concealed=conc,
+                         seed=spec["noise_seed"], return_truth=True, source=f"<formsim #{spec['i']}>",
+                         rtol=1e-6)
+    sel = tr["labels"] >= 0
+    f = tr["moment"] - h0.J * tr["angular_acceleration"]
+    if kind == "sensor_delay":
+        e = local_slope(h0, tr["angle"]) * tr["angular_velocity"] * truth["tau"]
+    else:
+        e = tr["effect"]
+    size = _rms(e[sel]) / _rms(f[sel]) if kind != "null" else 0.0
+    out = (rec, truth, size)
+    if path:
+        tmp = f"{path}.{os.getpid()}.tmp"
+        with open(tmp, "wb") as fh:
+            pickle.dump(out, fh)
+        os.replace(tmp, path)
+    return out
+
+
+FORM_KEYS = ("law", "fs_ratio", "vs", "stop_width", "adc", "iepe_force", "iepe_acc", "laser_lp")
+
+
+def _run_form(spec, cache=None, trends=True):
+    t = time.perf_counter()
+    rec, truth, size = form_recording(spec, cache)
+    row = {k: spec[k] for k in ("i", "kind", "noise", "fs", "noise_seed", "target") + FORM_KEYS}
+    row["population"] = "form"
+    row["order"] = " ".join(map(str, spec["order"]))
+    row["sim_s"] = time.perf_counter() - t
+    row.update(size=size, perp=float("nan"))
+    for k, v in truth.items():
+        row["true_" + k] = v
+    _explain_row(row, rec, spec["kind"], truth, trends=trends, sindy_too=False)
+    return row
+
+
+def _explain_row(row, rec, kind, truth, *, trends, sindy_too):
+    t = time.perf_counter()
+    res = ex.explain(rec)
+    row["explain_s"] = time.perf_counter() - t
+    d = build(res)
+    F = d["findings"]
+    names = [x["physics"] for x in F]
+    row["baseline_nrmse"] = d["baseline"]["nrmse"]
+    row["n_units"] = res.prepared.n_units
+    row["findings"] = ";".join(names)
+    row["gains"] = ";".join(f"{x['heldout_gain']:.4f}" for x in F)
+    row["p_values"] = ";".join(f"{x['p_value']:.3g}" for x in F)
+    row["first"] = names[0] if names else ""
+    row["second"] = names[1] if len(names) > 1 else ""
+    if kind == "sensor_delay" and names and names[0] == "sensor_delay":
+        row["delay_channel"] = F[0]["parameters"]["channel"]
+    hit = next((x for x in F if x["physics"] == kind), None) if kind != "null" else None
+    for pname, tkey in PARAMS.get(kind, []):
+        if hit is not None and pname in hit["parameters"]:
+            est = float(hit["parameters"][pname])
+            row["est_" + pname] = est
+            row["relerr_" + pname] = abs(est - truth[tkey]) / abs(truth[tkey])
+    r1 = sorted(res.trials[0], key=lambda tr: -tr.gain) if res.trials else []
+    for k, tr in enumerate(r1[:2], 1):
+        row[f"r1_top{k}"] = physics_name(tr.term)
+        row[f"r1_top{k}_gain"] = tr.gain
+        row[f"r1_top{k}_p"] = tr.p
+    if kind != "null":
+        want = "sensor_delay:displacement" if kind == "sensor_delay" else kind
+        for rank, tr in enumerate(r1, 1):
+            if tr.term == want:
+                row.update(r1_truth_rank=rank, r1_truth_gain=tr.gain, r1_truth_p=tr.p)
+                break
+    if trends:
+        # As `identify explain` reports it (identify/cli.py): the C1 trend over frequency.
+        from identify.trends import frequency_trends
+
+        t = time.perf_counter()
+        tr = frequency_trends(rec)
+        row["trends_s"] = time.perf_counter() - t
+        if tr is not None:
+            row["trend_indicates"] = tr.get("indicates") or ""
+            row["trend_exponent"] = tr.get("exponent")
+            row["trend_exponent_se"] = tr.get("exponent_stderr")
+    if sindy_too:
+        sd = sindy(res)
+        if sd is not None:
+            for thr, terms in sd.items():
+                row[f"sindy_{thr:g}"] = ";".join(f"{n}:{c:.4f}" for n, c in terms)
+    return res
+
 # --------------------------------------------------------------------------
 # One recording
 # --------------------------------------------------------------------------
 
-def run_one(spec):
+def run_one(spec, cache=None, trends=False):
     try:
-        return _run(spec), None
+        if spec.get("population") == "form":
+            return _run_form(spec, cache, trends), None
+        return _run(spec, trends), None
     except Exception:                                   # noqa: BLE001
         return spec, traceback.format_exc(limit=4)
 
 
-def _run(spec):
+def _run(spec, trends=False):
     h = paper_hinge()
     fs, kind = spec["fs"], spec["kind"]
     moment, labels, _ = stepped_sine_moment(PAPER_FREQUENCIES_HZ, LEVELS, fs, order=spec["order"])
@@ -317,43 +486,8 @@ def _run(spec):
     rec = make_stepped_sine(params=h, levels=LEVELS, sample_rate_hz=fs,
                             chain=SensorChain(noise_frac=spec["noise"], delays_s=delays),
                             extra=extra, seed=spec["noise_seed"], order=spec["order"])
-    t = time.perf_counter()
-    res = ex.explain(rec)
-    row["explain_s"] = time.perf_counter() - t
-    d = build(res)
-    F = d["findings"]
-    names = [x["physics"] for x in F]
-    row["baseline_nrmse"] = d["baseline"]["nrmse"]
-    row["n_units"] = res.prepared.n_units
-    row["findings"] = ";".join(names)
-    row["gains"] = ";".join(f"{x['heldout_gain']:.4f}" for x in F)
-    row["p_values"] = ";".join(f"{x['p_value']:.3g}" for x in F)
-    row["first"] = names[0] if names else ""
-    row["second"] = names[1] if len(names) > 1 else ""
-    if kind == "sensor_delay" and names and names[0] == "sensor_delay":
-        row["delay_channel"] = F[0]["parameters"]["channel"]
-    hit = next((x for x in F if x["physics"] == kind), None) if kind != "null" else None
-    for pname, tkey in PARAMS.get(kind, []):
-        if hit is not None:
-            est = float(hit["parameters"][pname])
-            row["est_" + pname] = est
-            row["relerr_" + pname] = abs(est - truth[tkey]) / abs(truth[tkey])
-    # Round 1: the best trials, and the truth's own.
-    r1 = sorted(res.trials[0], key=lambda tr: -tr.gain) if res.trials else []
-    for k, tr in enumerate(r1[:2], 1):
-        row[f"r1_top{k}"] = physics_name(tr.term)
-        row[f"r1_top{k}_gain"] = tr.gain
-        row[f"r1_top{k}_p"] = tr.p
-    if kind != "null":
-        want = "sensor_delay:displacement" if kind == "sensor_delay" else kind
-        for rank, tr in enumerate(r1, 1):
-            if tr.term == want:
-                row.update(r1_truth_rank=rank, r1_truth_gain=tr.gain, r1_truth_p=tr.p)
-                break
-    sd = sindy(res)
-    if sd is not None:
-        for thr, terms in sd.items():
-            row[f"sindy_{thr:g}"] = ";".join(f"{n}:{c:.4f}" for n, c in terms)
+    row["population"] = "own"
+    _explain_row(row, rec, kind, truth, trends=trends, sindy_too=True)
     return row
 
 
@@ -399,7 +533,7 @@ def _sindy_terms(s):
 
 def summarize(rows, out=print):
     text = {"kind", "findings", "first", "second", "order", "gains", "p_values", "delay_channel",
-            "r1_top1", "r1_top2"}
+            "r1_top1", "r1_top2", "population", "law", "adc", "trend_indicates"}
     rows = [{k: v if k in text or k.startswith("sindy_") else _num(v) for k, v in r.items()}
             for r in rows]
     for r in rows:
@@ -418,6 +552,32 @@ def summarize(rows, out=print):
         for r in fd:
             out(f"    #{int(r['i'])}: {r['findings']} gain {r['gains']} p {r['p_values']} "
                 f"(noise {100 * r['noise']:.2f} %, {r['fs']:g} Hz)")
+    if any("trend_exponent" in r for r in nulls):
+        tn = [r for r in nulls if r.get("trend_indicates")]
+        out(f"trend names physics on nulls: {rate(len(tn), len(nulls))}   (target <= 5 %)"
+            + (" (" + ", ".join(f"{k} x{v}" for k, v in Counter(r['trend_indicates'] for r in tn).most_common())
+               + ")" if tn else ""))
+        ex_ = [r["trend_exponent"] for r in nulls if r.get("trend_exponent") is not None]
+        z_ = [r["trend_exponent"] / r["trend_exponent_se"] for r in nulls
+              if r.get("trend_exponent") is not None and r.get("trend_exponent_se")]
+        if ex_:
+            out(f"  C1 trend exponent on nulls: median {np.median(ex_):+.3f}, "
+                f"|exponent| > 2 SE on {sum(abs(z) > 2 for z in z_)}/{len(z_)}")
+    if any(r.get("population") == "form" for r in nulls) and nulls:
+        out("false discoveries on nulls by form departure:")
+
+        def cat(name, fn):
+            groups = {}
+            for r in nulls:
+                groups.setdefault(fn(r), []).append(r)
+            out(f"  {name:12s} " + "; ".join(f"{k}: {rate(sum(bool(x['first']) for x in g), len(g))}"
+                                            for k, g in sorted(groups.items())))
+        cat("friction", lambda r: r.get("law"))
+        cat("stops", lambda r: "smooth" if (r.get("stop_width") or 0) > 0 else "kink")
+        cat("adc", lambda r: r.get("adc"))
+        cat("iepe force", lambda r: "yes" if (r.get("iepe_force") or 0) > 0 else "no")
+        cat("iepe acc", lambda r: "yes" if (r.get("iepe_acc") or 0) > 0 else "no")
+        cat("laser lp", lambda r: "yes" if (r.get("laser_lp") or 0) > 0 else "no")
     det = [r for r in big if r["first"]]
     named = [r for r in big if r["first"] == r["kind"]]
     out(f"detection, effects >= 1 %:  {rate(len(det), len(big))}   (target >= 95 %)")
@@ -426,6 +586,12 @@ def summarize(rows, out=print):
     out(f"attribution over detected, all sizes:      "
         f"{rate(sum(r['first'] == r['kind'] for r in att_all), len(att_all))}")
     out(f"named first (detected and right), >= 1 %:  {rate(len(named), len(big))}")
+    if effs:
+        alone = [r for r in effs if not r["second"]]
+        dn = [r for r in effs if r["first"]]
+        out(f"precision: no second finding on recordings with exactly one concealed effect: "
+            f"{rate(len(alone), len(effs))}   (target >= 95 %); over detected ones: "
+            f"{rate(sum(not r['second'] for r in dn), len(dn))}")
     extra = [r for r in effs if r["first"] == r["kind"] and r["second"]]
     out(f"effect recordings named right with a further finding: {len(extra)}"
         + (" (" + ", ".join(f"{k} x{v}" for k, v in Counter(r['second'] for r in extra).most_common()) + ")"
@@ -565,39 +731,68 @@ def write_csv(rows, path):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--recordings", type=int, default=360,
-                    help="total recordings (default 360: 120 null + 240 with one effect)")
-    ap.add_argument("--null-share", type=float, default=1 / 3)
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--population", choices=("own", "form"), default="own",
+                    help="own: the project's simulator (identify.synthetic); form: the independent "
+                    "form-error simulator (identify.formsim) with form-different baselines and chains")
+    ap.add_argument("--n", "--recordings", dest="n", type=int, default=None,
+                    help="total recordings (default: own 360 = 120 null + 240 with one effect; "
+                    "form 160 = 100 null + 60 with one effect)")
+    ap.add_argument("--null-share", type=float, default=None,
+                    help="share of nulls (default: own 1/3, form 0.625)")
+    ap.add_argument("--workers", "--jobs", dest="workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=2024)
-    ap.add_argument("--out", default="/tmp/explain_calibration.csv", help="per-recording rows (CSV)")
-    ap.add_argument("--summary", metavar="CSV", help="only print the summary of a saved CSV")
+    ap.add_argument("--only", choices=("null", "effect"), default=None,
+                    help="run only the nulls or only the effect recordings of the plan (runs in parts)")
+    ap.add_argument("--trends", action=argparse.BooleanOptionalAction, default=None,
+                    help="also run the C1 frequency trend as `identify explain` reports it "
+                    "(default: on for form, off for own)")
+    ap.add_argument("--cache", default="/tmp/formsim_cache",
+                    help="directory for the form population's simulated recordings (reused by a "
+                    "second run, e.g. after a change to explain); '' for none")
+    ap.add_argument("--out", default=None, help="per-recording rows (CSV; default "
+                    "/tmp/explain_calibration[_form].csv)")
+    ap.add_argument("--summary", metavar="CSV", nargs="+", help="only print the summary of saved CSV(s)")
     args = ap.parse_args(argv)
     sys.stdout.reconfigure(line_buffering=True)
     if args.summary:
-        with open(args.summary, newline="") as fh:
-            summarize(list(csv.DictReader(fh)))
+        rows = []
+        for path in args.summary:
+            with open(path, newline="") as fh:
+                rows += list(csv.DictReader(fh))
+        summarize(rows)
         return 0
-    specs = plan(args.recordings, args.seed, args.null_share)
+    form = args.population == "form"
+    n = args.n if args.n is not None else (160 if form else 360)
+    share = args.null_share if args.null_share is not None else (0.625 if form else 1 / 3)
+    trends = args.trends if args.trends is not None else form
+    out_path = args.out or ("/tmp/explain_calibration_form.csv" if form else "/tmp/explain_calibration.csv")
+    specs = form_plan(n, args.seed, share) if form else plan(n, args.seed, share)
+    if args.only == "null":
+        specs = [s for s in specs if s["kind"] == "null"]
+    elif args.only == "effect":
+        specs = [s for s in specs if s["kind"] != "null"]
+    cache = args.cache if form else None
+    if cache:
+        os.makedirs(cache, exist_ok=True)
     n_null = sum(s["kind"] == "null" for s in specs)
     try:
         import pysindy
-        sindy_txt = f"pysindy {pysindy.__version__}"
+        sindy_txt = f"pysindy {pysindy.__version__}" if not form else "pysindy not run (form population)"
     except Exception:                                   # noqa: BLE001
         sindy_txt = "pysindy NOT available (skipped)"
-    print(f"explain calibration: {len(specs)} recordings ({n_null} null, {len(specs) - n_null} with one "
-          f"effect), seed {args.seed}; {len(PAPER_FREQUENCIES_HZ)} frequencies x levels {LEVELS} N*m, "
-          f"noise {100 * NOISE[0]:g}-{100 * NOISE[1]:g} %, fs {RATES}, random segment order, effect size "
-          f"log-uniform {100 * SIZE[0]:g}-{100 * SIZE[1]:g} %; MIN_GAIN {ex.MIN_GAIN:g}, MAX_P {ex.MAX_P:g}; "
-          f"{sindy_txt}; {args.jobs} worker(s)")
+    what = ("form-error population (identify.formsim: friction law of " + "/".join(FORM_LAWS)
+            + ", stops kinked or smooth, sigma-delta or analog AA, IEPE high-pass, laser low-pass; "
+            f"{FORM_DWELL_S:g} s dwells)") if form else "own simulator"
+    print(f"explain calibration, {what}: {len(specs)} recordings ({n_null} null, {len(specs) - n_null} "
+          f"with one effect), seed {args.seed}; {len(PAPER_FREQUENCIES_HZ)} frequencies x levels {LEVELS} "
+          f"N*m, noise {100 * NOISE[0]:g}-{100 * NOISE[1]:g} %, fs {RATES}, random segment order, effect "
+          f"size log-uniform {100 * SIZE[0]:g}-{100 * SIZE[1]:g} %; MIN_GAIN {ex.MIN_GAIN:g}, MAX_P "
+          f"{ex.MAX_P:g}; trends {'on' if trends else 'off'}; {sindy_txt}; {args.workers} worker(s)")
     t0 = time.perf_counter()
     rows, failures = [], []
-    if args.jobs > 1:
-        pool = mp.get_context("fork").Pool(args.jobs, maxtasksperchild=20)
-        it = pool.imap_unordered(run_one, specs)
-    else:
-        pool, it = None, map(run_one, specs)
-    for k, (row, err) in enumerate(it, 1):
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    def finish(k, row, err):
         if err is not None:
             failures.append((row["i"], row["kind"], err))
         else:
@@ -606,15 +801,21 @@ def main(argv=None):
             el = time.perf_counter() - t0
             print(f"  {k}/{len(specs)} recordings, {el:.0f} s, eta {el / k * (len(specs) - k):.0f} s",
                   file=sys.stderr, flush=True)
-            write_csv(sorted(rows, key=lambda r: r["i"]), args.out)
-    if pool is not None:
-        pool.close()
-        pool.join()
+            write_csv(sorted(rows, key=lambda r: r["i"]), out_path)
+
+    if args.workers > 1:
+        with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("fork")) as pool:
+            futs = [pool.submit(run_one, s, cache, trends) for s in specs]
+            for k, fu in enumerate(as_completed(futs), 1):
+                finish(k, *fu.result())
+    else:
+        for k, s in enumerate(specs, 1):
+            finish(k, *run_one(s, cache, trends))
     rows.sort(key=lambda r: r["i"])
-    write_csv(rows, args.out)
+    write_csv(rows, out_path)
     el = time.perf_counter() - t0
-    print(f"ran {len(rows)} recordings in {el:.0f} s ({el * args.jobs / max(len(specs), 1):.1f} s per "
-          f"recording per worker); {len(failures)} failed; rows in {args.out}")
+    print(f"ran {len(rows)} recordings in {el:.0f} s ({el * args.workers / max(len(specs), 1):.1f} s per "
+          f"recording per worker); {len(failures)} failed; rows in {out_path}")
     for i, kind, err in failures[:5]:
         print(f"  failed #{i} ({kind}): {err.strip().splitlines()[-1]}")
     if rows:

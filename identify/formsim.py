@@ -231,6 +231,23 @@ class _Physics:
             dy[self.ie + 1] = -a - (self.kw * e + self.cw * ed) / self.c.mode_inertia
         return dy
 
+    def effect(self, t, Y):
+        """Moment of the concealed physics (cubic, quadratic, hysteresis,
+        drift and the mode's reaction), vectorised over samples."""
+        q, v = Y[0], Y[1]
+        c, h = self.c, self.h
+        e = c.k3 * q ** 3 + c.c2 * v * np.abs(v)
+        if self.has_z:
+            e = e + (Y[self.iz] if self.has_dahl else c.bw_alpha * Y[self.iz])
+        if self.has_mode:
+            e = e - (self.kw * Y[self.ie] + self.cw * Y[self.ie + 1])
+        if c.drift:
+            w = h.stop_width
+            base = h.K2 * (q - h.s1) + (h.K3 - h.K2) * _smooth_excess(q - h.s2, w) \
+                - (h.K1 - h.K2) * _smooth_excess(h.s1 - q, w)
+            e = e + base * c.drift * t / self.T
+        return e
+
     def acceleration(self, t, Y, mode, M):
         """Vectorised over samples: Y is (n_state, n), mode +-1 sliding,
         0 stuck, 2 a law without sticking."""
@@ -258,12 +275,13 @@ class _Physics:
 
 
 def integrate(h: FormHinge, drive, t_grid, *, concealed: Concealed | None = None,
-              rtol=1e-8, breaks=()):
+              rtol=1e-8, breaks=(), return_effect=False):
     """Integrate the hinge driven by ``drive(t)`` [N*m] over ``t_grid``.
 
     ``breaks``: times where the drive is not smooth (the solver restarts
     there). Returns (q, v, a, stuck) on ``t_grid``; ``a`` is evaluated from
-    the equations of motion at each reported state.
+    the equations of motion at each reported state. With ``return_effect``
+    the concealed physics' moment is returned fifth.
     """
     c = concealed or Concealed()
     t_grid = np.asarray(t_grid, float)
@@ -337,6 +355,8 @@ def integrate(h: FormHinge, drive, t_grid, *, concealed: Concealed | None = None
                 state = 0
     q, v = out[:, 0], out[:, 1]
     a = ph.acceleration(t_grid, out.T, mode, drive)
+    if return_effect:
+        return q, v, a, mode == 0, ph.effect(t_grid, out.T)
     return q, v, a, mode == 0
 
 
@@ -551,8 +571,11 @@ def simulate(h: FormHinge, drive: Drive, *, sample_rate_hz=5000.0, oversample=8,
              chain: FormChain | None = None, concealed: Concealed | None = None,
              arm_length_m: float | None = 0.1,
              channels=("force", "displacement", "acceleration"), seed=0,
-             source="<formsim>", rtol=1e-8) -> Recording:
-    """A recording of ``h`` under ``drive`` through ``chain``."""
+             source="<formsim>", rtol=1e-8, return_truth=False):
+    """A recording of ``h`` under ``drive`` through ``chain``; with
+    ``return_truth``, also the true states at the output samples (before the
+    chain: moment, angle, rate, acceleration, stuck, and the concealed
+    physics' moment ``effect``)."""
     chain = chain or FormChain()
     c = concealed or Concealed()
     if oversample % 4:
@@ -561,7 +584,8 @@ def simulate(h: FormHinge, drive: Drive, *, sample_rate_hz=5000.0, oversample=8,
     rate = fs * oversample
     n_out = int(np.floor(drive.duration_s * fs))
     t = np.arange(n_out * oversample) / rate
-    q, v, a, stuck = integrate(h, drive, t, concealed=c, rtol=rtol, breaks=drive.breaks)
+    q, v, a, stuck, eff = integrate(h, drive, t, concealed=c, rtol=rtol, breaks=drive.breaks,
+                                    return_effect=True)
     m = drive.vector(t)
     L = arm_length_m
     truth = {"moment": m, "angle": q, "angular_velocity": v, "angular_acceleration": a}
@@ -619,9 +643,15 @@ def simulate(h: FormHinge, drive: Drive, *, sample_rate_hz=5000.0, oversample=8,
             "noise_frac": chain.noise_frac, "sample_rate_hz": fs,
             "form": {k: v for k, v in asdict(h).items() if k in ("friction", "Fs", "vs", "stop_width")},
             "chain": {"adc": chain.adc, "iepe_hz": dict(chain.iepe_hz), "laser_lp_hz": chain.laser_lp_hz}}
-    return Recording(source=source, sample_rate_hz=fs, channels=out,
-                     segments=sorted(segs + rests, key=lambda s: s.first), metadata=meta,
-                     arm_length_m=L, calibration=calib)
+    rec = Recording(source=source, sample_rate_hz=fs, channels=out,
+                    segments=sorted(segs + rests, key=lambda s: s.first), metadata=meta,
+                    arm_length_m=L, calibration=calib)
+    if not return_truth:
+        return rec
+    d = slice(None, n_out * oversample, oversample)
+    truth = {"moment": m[d], "angle": q[d], "angular_velocity": v[d], "angular_acceleration": a[d],
+             "stuck": stuck[d], "effect": eff[d], "labels": labels}
+    return rec, truth
 
 
 def _adc(x, chain, oversample, rate, fs):
