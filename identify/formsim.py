@@ -319,7 +319,7 @@ def integrate(h: FormHinge, drive, t_grid, *, concealed: Concealed | None = None
                 continue
             sol = solve_ivp(lambda tt, yy: ph.rhs_stuck(tt, yy, drive), (t, t_stop), y,
                             method="DOP853", t_eval=te_ext, events=breakaway, rtol=rtol,
-                            atol=_atol(h, ph.n), max_step=_max_step(drive))
+                            atol=_atol(h, ph.n), max_step=min(_max_step(drive), (t_stop - t) / 100))
             ev = sol.t_events[0]
         else:
             d = state
@@ -435,7 +435,10 @@ def stepped_sine(frequencies_hz, levels, *, order=None, min_duration_s=1.0, sett
         u = t - s
         x = a * math.sin(2 * math.pi * f * u)
         return x * 0.5 * (1 - math.cos(math.pi * u / tr)) if u < tr else x
-    return Drive(vector=vector, duration_s=t0, segments=segs, breaks=breaks, scalar=scalar)
+    # While the hinge sticks the state does not move, so the solver's steps
+    # would grow without bound and step over a break-away: keep them short.
+    return Drive(vector=vector, duration_s=t0, segments=segs, breaks=breaks, scalar=scalar,
+                 max_step=0.02 / max(frequencies_hz))
 
 
 def sweep(f0_hz, f1_hz, level, duration_s, *, log=True, settle_s=0.5, rest_s=0.2) -> Drive:

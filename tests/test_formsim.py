@@ -51,6 +51,20 @@ def test_stiction_holds_until_static_friction_then_slides():
     assert 0.8 * 2 * (h.Fs - h.Fc) / h.K2 < jump0 < 2 * (h.Fs - h.Fc) / h.K2
 
 
+def test_break_away_is_not_stepped_over():
+    """Stuck, the state does not change and the solver's steps would grow
+    past whole drive cycles: a dwell well above Fc must move the hinge in
+    every cycle, whatever it did before (here: every level of the paper)."""
+    h = F.FormHinge.from_params(paper_hinge())
+    d = F.stepped_sine((5.0,), (0.8, 1.067, 1.423), min_duration_s=0.4, settle_s=0.2, rest_s=0.1)
+    t = np.arange(int(d.duration_s * 4000)) / 4000
+    q = F.integrate(h, d, t, breaks=d.breaks, rtol=1e-6)[0]
+    for _, _, ta, tb, f, lev in d.segments:
+        for c in range(int((tb - ta) * f)):
+            m = (t >= ta + c / f) & (t < ta + (c + 1) / f)
+            assert np.ptp(q[m]) > 0.5 * lev / h.K1, (lev, c)
+
+
 def test_rounded_friction_creeps_and_coulomb_does_not():
     d = F.Drive(vector=lambda t: 0.1 * np.ones_like(np.asarray(t, float)), duration_s=0.5,
                 segments=[], breaks=[])
