@@ -651,7 +651,13 @@ def _score_sets(pr, X0, A, Xw, r0, w, sets, cache_key=None):
     hysteresis form (its element stiffness must come out positive)."""
     from . import hysteresis as hy
     ctx = pr.ctx
-    n = len(pr.y)
+    cuts = _search_cuts(pr)
+    sub = _search_subset(pr, cuts)
+    if len(sub) < len(pr.y):
+        X0, Xw, w = X0[sub], Xw[sub], w[sub]
+        A = Xw.T @ X0
+        r0 = pr.y[sub] - X0 @ solve_normal(A, Xw.T @ pr.y[sub])
+    n = len(r0)
     Zc = ctx.cache.get(cache_key) if cache_key is not None else None
     chunk = max(8, int(1.5e7 // max(n, 1)))
     score = np.full(len(sets), -np.inf)
@@ -661,8 +667,9 @@ def _score_sets(pr, X0, A, Xw, r0, w, sets, cache_key=None):
         if Zc is not None:
             Z = Zc[:, c0:c0 + len(part)].astype(float)
         else:
-            Z = np.concatenate([_band_2d(p, hy.grid_states(p.q, p.qd, part, periodic=p.periodic))[p.keep]
-                                for p in ctx.pieces])
+            Z = np.concatenate([_band_2d(p, hy.grid_states(p.q[:c], p.qd[:c], part,
+                                                             periodic=p.periodic))[p.keep[:c]]
+                                for p, c in zip(ctx.pieces, cuts) if c])
             parts.append(Z.astype(np.float32))
         Zp = Z - X0 @ solve_normal(A, Xw.T @ Z)
         num = (Zp * w[:, None]).T @ r0
@@ -673,6 +680,32 @@ def _score_sets(pr, X0, A, Xw, r0, w, sets, cache_key=None):
         # The first-stage states depend on the recording only: every round reuses them.
         ctx.cache[cache_key] = np.concatenate(parts, axis=1)
     return score
+
+
+#: Most kept samples the grid search of a hysteresis form runs its states
+#: over: long raw records are searched on their first part (the state needs
+#: the path from the start), then fitted on all of it.
+SEARCH_SAMPLES = 30000
+
+
+def _search_cuts(pr):
+    """Per piece, how many leading samples the family search uses."""
+    pieces = pr.ctx.pieces
+    n = sum(int(p.keep.sum()) for p in pieces)
+    if n <= SEARCH_SAMPLES:
+        return [len(p.q) for p in pieces]
+    f = SEARCH_SAMPLES / n
+    return [len(p.q) if p.periodic else max(int(f * len(p.q)), min(len(p.q), 64)) for p in pieces]
+
+
+def _search_subset(pr, cuts):
+    """Indices (into the stacked kept samples) of the samples the cuts keep."""
+    out, off = [], 0
+    for p, c in zip(pr.ctx.pieces, cuts):
+        idx = np.flatnonzero(p.keep)
+        out.append(off + np.flatnonzero(idx < c))
+        off += len(idx)
+    return np.concatenate(out)
 
 
 def _search_family(pr, m, term, form):
@@ -737,6 +770,29 @@ def _prefer_simple(ok):
     return [t for t in ok if t.term != "hysteresis"] + [best]
 
 
+def _complexity(t):
+    """Nonlinear parameters a candidate searched: 0 for a plain column set,
+    1 for one searched parameter, 2 or more for the richer hysteresis forms."""
+    nl = t.model.nl.get(t.term)
+    if t.term == "parameter_drift" or nl is None:
+        return 0
+    if isinstance(nl, dict):
+        return 2
+    return 1
+
+
+def _occam(ok):
+    """The best accepted candidate, except that a simpler one within the
+    margin of its held-out gain is preferred: a saturating hysteresis
+    element that slips at once is Coulomb friction, and the data do not
+    tell them apart."""
+    from .hysteresis import FORM_MARGIN
+    best = max(ok, key=lambda t: t.gain)
+    close = [t for t in ok if t.gain >= best.gain - FORM_MARGIN]
+    c = min(_complexity(t) for t in close)
+    return max((t for t in close if _complexity(t) == c), key=lambda t: t.gain)
+
+
 @dataclass
 class Result:
     prepared: Prepared
@@ -780,7 +836,7 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
         ok = _prefer_simple([t for t in trials if t.accepted])
         if not ok:
             break
-        best = max(ok, key=lambda t: t.gain)
+        best = _occam(ok)
         refit = fit(pr, best.model, refine_breaks=True)
         r, folds = heldout_fit(pr, refit)
         again = _trial(best.term, refit, unit_mse(pr, r), cur_unit)
