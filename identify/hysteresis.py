@@ -20,6 +20,8 @@ evaluate many parameter sets at once (vectorised across the set).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: Preference for the simplest form: a richer one must gain this much more
@@ -38,6 +40,8 @@ def bouc_wen(q, qd, a, d, n, *, periodic=False):
     if periodic:
         return bouc_wen(np.concatenate([q, q]), np.concatenate([qd, qd]), a, d, n)[len(q):]
     dq = np.diff(q, prepend=q[0])
+    if len(a) == 1 and n[0] == 1.0:
+        return _bouc_wen_one(dq.tolist(), float(a[0]), float(d[0]))[:, None]
     out = np.empty((len(q), len(a)))
     w = np.zeros(len(a))
     one = np.all(n == 1.0)
@@ -59,6 +63,28 @@ def bouc_wen(q, qd, a, d, n, *, periodic=False):
                 k2 = f(w + 0.5 * s * k1)
                 w = w + s * k2
             w = np.clip(w, -1e6, 1e6)
+        out[i] = w
+    return out
+
+
+def _bouc_wen_one(dq, a, d):
+    """One parameter set with n = 1 in plain floats (numpy calls on single
+    numbers cost ten times more); the same exact steps as the vector form."""
+    out = np.empty(len(dq))
+    w = 0.0
+    exp = math.exp
+    for i, s in enumerate(dq):
+        if s != 0.0:
+            if w >= 0:
+                cc = a * (1.0 if s > 0 else -1.0) + d
+            else:
+                cc = -(a * (-1.0 if s > 0 else 1.0) + d)
+            x = cc * s
+            if abs(x) < 1e-9:
+                w = w + s
+            else:
+                w = 1.0 / cc + (w - 1.0 / cc) * exp(min(max(-x, -50.0), 50.0))
+            w = min(max(w, -1e6), 1e6)
         out[i] = w
     return out
 

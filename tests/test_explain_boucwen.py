@@ -46,3 +46,11 @@ def test_boucwen_sweep_gives_hysteresis_alone():
     f = build(explain(rec, baseline="linear"))["findings"]
     assert [x["physics"] for x in f] == ["hysteresis"], [(x["physics"], x["heldout_gain"]) for x in f]
     assert f[0]["parameters"]["form"] == "bouc_wen"
+    # Located from the residual: the improvement lies around the resonance
+    # (35.6 Hz), which the 5-150 Hz sweep over 12 s passes at about 2.5 s.
+    w = f[0]["where"]
+    assert w["frequency_basis"] == "sweep instantaneous frequency"
+    assert all(b > a for a, b in w["time_spans_s"])
+    assert any(lo <= 35.6 <= hi for lo, hi in w["span_frequencies_hz"]), w
+    assert any(a <= 2.6 <= b + 0.5 for a, b in w["time_spans_s"]), w["time_spans_s"]
+    assert w["time_s"][1] - w["time_s"][0] < 6.0
