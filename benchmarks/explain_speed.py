@@ -49,12 +49,59 @@ def recording(extra, *, levels, fs, seed):
                              order=np.random.default_rng(seed).permutation(n_seg))
 
 
+def long_record(kind, n, fs, seed=7, noise=0.01):
+    """A single long record of the paper's hinge (identify.simulate): a
+    log sine sweep 3-80 Hz or band-limited random drive 2-80 Hz, n samples,
+    force / displacement / acceleration at 0.1 m arm, 1 % noise."""
+    from scipy import signal
+
+    from identify.recording import Recording, Segment
+    from identify.simulate import simulate_hinge
+    t = np.arange(n) / fs
+    if kind == "sweep":
+        m = 4.0 * signal.chirp(t, 3.0, t[-1], 80.0, method="logarithmic")
+    else:
+        b, a = signal.butter(4, [2.0, 80.0], btype="bandpass", fs=fs)
+        m = signal.filtfilt(b, a, np.random.default_rng(seed).normal(size=n))
+        m *= 3.0 / np.std(m)
+    r = simulate_hinge(m, fs, paper_hinge(), oversample=4)
+    L = 0.1
+    rng = np.random.default_rng(seed + 1)
+    ch = {"force": m / L, "displacement": r.theta * L, "acceleration": r.theta_ddot * L}
+    ch = {k: v + rng.normal(0, noise * np.std(v), n) for k, v in ch.items()}
+    return Recording(source=f"<{kind}>", sample_rate_hz=fs, channels=ch, arm_length_m=L,
+                     segments=[Segment(index=0, kind=kind, first=0, last=n - 1)])
+
+
+def time_long(args):
+    """The issue's long records: a 2e5-sample sweep and random record
+    (target <= 10 s) and a 1e6-sample stepped sine (target <= 60 s)."""
+    worst = {}
+    cases = [("sweep 2e5", lambda: long_record("sweep", 200_000, 5000.0), TARGET_S),
+             ("random 2e5", lambda: long_record("random", 200_000, 5000.0), TARGET_S)]
+    if args.million:
+        lv = tuple(float(v) for v in np.round(np.geomspace(0.8, 6.0, 8), 3))
+        cases.append(("stepped sine 1e6", lambda: recording(None, levels=lv, fs=20000.0, seed=args.seed),
+                      60.0))
+    for name, make, target in cases:
+        rec = make()
+        t = time.perf_counter()
+        found = [f["physics"] for f in build(explain(rec))["findings"]]
+        dt = time.perf_counter() - t
+        worst[name] = dt
+        print(f"  {name:17s} {rec.n_samples} samples: explain {dt:.1f} s (target <= {target:g} s: "
+              f"{'met' if dt <= target else 'NOT met'}); findings {found or 'none'}")
+    return worst
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--levels", type=int, default=6, help="levels per frequency (default 6)")
     ap.add_argument("--sample-rate", type=float, default=5000.0)
     ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds (default 3)")
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--long", action="store_true", help="also the 2e5-sample sweep and random records")
+    ap.add_argument("--million", action="store_true", help="with --long: also a 1e6-sample stepped sine")
     args = ap.parse_args(argv)
     sys.stdout.reconfigure(line_buffering=True)
     levels = tuple(float(v) for v in np.round(np.geomspace(0.8, 6.0, args.levels), 3))
@@ -82,6 +129,8 @@ def main(argv=None):
               f"{best['explain'] / best['fit']:.2f}; findings {found or 'none'}")
     print(f"slowest explain {worst:.2f} s: target <= {TARGET_S:g} s "
           f"{'met' if worst <= TARGET_S else 'NOT met'}")
+    if args.long:
+        time_long(args)
     return 0
 
 

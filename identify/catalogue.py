@@ -70,6 +70,8 @@ class Context:
     delay_cols: dict = field(default_factory=dict)
     #: Columns that depend on the states only, by (term, nonlinear value).
     cache: dict = field(default_factory=dict)
+    #: Largest |q| and |q'| over the record (decoy columns are built in them).
+    scales: tuple = (1.0, 1.0)
 
     def stack(self, attr):
         return np.concatenate([getattr(p, attr)[p.keep] for p in self.pieces])
@@ -82,8 +84,17 @@ class Term:
     nl_name: str | None = None    # its name in the results
 
 
+#: Decoys: one-coefficient shapes of the states that name no physics. The
+#: rule asks every candidate to beat all of them: where a generic shape
+#: lowers the held-out error as much, the residual is form error of the
+#: model (friction, stops, chain, derivation), which any flexible column
+#: partly absorbs, not the physics a candidate names.
+DECOYS = ("decoy:q2", "decoy:q_absq", "decoy:q2_qd", "decoy:qd3", "decoy:sin_q", "decoy:cos_q",
+          "decoy:q_qd", "decoy:absqd")
+
 #: Terms whose columns are pointwise nonlinear functions of the states.
-POINTWISE = {"coulomb_friction", "freeplay", "cubic_stiffness", "quadratic_damping", "hysteresis"}
+POINTWISE = {"coulomb_friction", "freeplay", "cubic_stiffness", "quadratic_damping", "hysteresis",
+             *DECOYS}
 
 
 def columns(term: str, ctx: Context, nl=None) -> dict:
@@ -138,6 +149,8 @@ def _raw_columns(term, ctx, k, p: Piece, nl):
         return {"k3": q ** 3}
     if term == "quadratic_damping":
         return {"c2": qd * np.abs(qd)}
+    if term.startswith("decoy:"):
+        return {"decoy": decoy(term, q, qd, ctx)}
     if term == "parameter_drift":
         # The elastic law the drift was found against (frozen in ``nl`` so
         # the column stays what it was fitted with), scaled by time: the
@@ -154,6 +167,18 @@ def _raw_columns(term, ctx, k, p: Piece, nl):
     if term.startswith("sensor_delay:"):
         return {"delay_s": delay_column(ctx, k, p, term.split(":", 1)[1])}
     raise KeyError(term)
+
+
+def decoy(term, q, qd, ctx):
+    """A decoy column, in the record's own scales (so its size is that of
+    the state it shapes)."""
+    qs, vs = ctx.scales
+    x, v = q / qs, qd / vs
+    f = {"decoy:q2": lambda: x * x, "decoy:q_absq": lambda: x * np.abs(x), "decoy:q2_qd": lambda: x * x * v,
+         "decoy:qd3": lambda: v ** 3, "decoy:sin_q": lambda: np.sin(np.pi * x / 2),
+         "decoy:cos_q": lambda: np.cos(np.pi * x / 2), "decoy:q_qd": lambda: x * v,
+         "decoy:absqd": lambda: np.abs(v)}[term]
+    return f()
 
 
 def elastic_law(law, q):

@@ -139,6 +139,8 @@ def prepare(rec) -> Prepared:
         raise RecordingError(rec.source, "too few usable samples after setting aside velocity reversals")
     _, rotational = _hinge_channels(rec)
     ctx = cat.Context(pieces=pieces, rotational=rotational, duration_s=rec.duration_s)
+    ctx.scales = (max(float(np.max(np.abs(ctx.stack("q")))), 1e-300),
+                  max(float(np.max(np.abs(ctx.stack("qd")))), 1e-300))
     # Units: each periodic piece is one; a raw piece is cut into blocks.
     unit = []
     nu = 0
@@ -770,6 +772,28 @@ def _prefer_simple(ok):
     return [t for t in ok if t.term != "hysteresis"] + [best]
 
 
+def _beat_decoys(pr, model, trials, cur_unit):
+    """Every candidate that would pass must lower the held-out error more
+    than each decoy (a generic shape naming no physics) does on the same
+    model: otherwise what it lowers is form error of the model."""
+    if not any(t.accepted for t in trials):
+        return
+    best, name = -np.inf, None
+    for d in cat.DECOYS:
+        m = model.copy()
+        m.terms.append(d)
+        m = fit(pr, m)
+        g = _trial(d, m, unit_mse(pr, heldout_residuals(pr, m)), cur_unit).gain
+        if g > best:
+            best, name = g, d
+    _update_context(pr, model)
+    for t in trials:
+        if t.accepted and t.gain <= best:
+            t.reason = (f"a generic shape that names no physics ({name.split(':')[1]}) lowers the held-out "
+                        f"error as much ({100 * best:.1f} % against {100 * t.gain:.1f} %): what it "
+                        "lowers is form error of the model, not this physics")
+
+
 def _complexity(t):
     """Nonlinear parameters a candidate searched: 0 for a plain column set,
     1 for one searched parameter, 2 or more for the richer hysteresis forms."""
@@ -828,11 +852,17 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
         if tr.accepted:
             steps.append((tr, base, base_unit))
             model, cur_unit = tr.model, tr.unit_mse
+    prog = _Progress()
     for i in range(len(rounds), len(rounds) + max_terms):
-        trials = [try_term(pr, model, term, grid, cur_unit) for term, grid in candidates(pr, model)]
+        cands = candidates(pr, model)
+        trials = []
+        for j, (term, grid) in enumerate(cands):
+            prog.say(f"round {i + 1}, candidate {j + 1}/{len(cands)}: {term}")
+            trials.append(try_term(pr, model, term, grid, cur_unit))
         for t in trials:
             t.round = i
         rounds.append(trials)
+        _beat_decoys(pr, model, trials, cur_unit)
         ok = _prefer_simple([t for t in trials if t.accepted])
         if not ok:
             break
@@ -847,7 +877,9 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
         steps.append((best, model, cur_unit))
         model, cur_unit = best.model, best.unit_mse
     rejected = _refused_in_rounds(rounds, steps)
+    prog.say("backward elimination")
     model, steps, dropped = eliminate(pr, model, steps, base)
+    prog.done()
     rejected += dropped
     # A linear baseline's offset is only a constant; once free play is
     # found it is the hinge's preload, and it is named when the data need it:
@@ -866,6 +898,29 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
             rejected.append((tr, tr.reason))
     return Result(prepared=pr, baseline=base, final=model, steps=steps, trials=rounds,
                   base_unit=base_unit, rejected=rejected)
+
+
+class _Progress:
+    """One overwritten progress line on a terminal's stderr, once a run has
+    taken more than 2 s (nothing when stderr is not a terminal)."""
+
+    def __init__(self, after_s=2.0):
+        import sys
+        import time
+        self.t0, self.after, self.shown, self.time = time.monotonic(), after_s, False, time.monotonic
+        self.out = sys.stderr if sys.stderr.isatty() else None
+
+    def say(self, what):
+        t = self.time() - self.t0
+        if self.out is not None and t > self.after:
+            self.out.write(f"\r\033[Kidentify explain: {what} ({t:.0f} s)")
+            self.out.flush()
+            self.shown = True
+
+    def done(self):
+        if self.shown:
+            self.out.write("\r\033[K")
+            self.out.flush()
 
 
 def _refused_in_rounds(rounds, steps):
