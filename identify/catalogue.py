@@ -88,9 +88,10 @@ class Term:
 #: rule asks every candidate to beat all of them: where a generic shape
 #: lowers the held-out error as much, the residual is form error of the
 #: model (friction, stops, chain, derivation), which any flexible column
-#: partly absorbs, not the physics a candidate names.
-DECOYS = ("decoy:q2", "decoy:q_absq", "decoy:q2_qd", "decoy:qd3", "decoy:sin_q", "decoy:cos_q",
-          "decoy:q_qd", "decoy:absqd")
+#: partly absorbs, not the physics a candidate names. None is close to a
+#: catalogue term within the span of a baseline (q|q| or sin q would be a
+#: cubic, q'^3 a quadratic damper, and would reject true findings by chance).
+DECOYS = ("decoy:q2", "decoy:q2_qd", "decoy:q_qd", "decoy:absqd")
 
 #: Terms whose columns are pointwise nonlinear functions of the states.
 POINTWISE = {"coulomb_friction", "freeplay", "cubic_stiffness", "quadratic_damping", "hysteresis",

@@ -920,12 +920,24 @@ def summary_markdown(rec, result, d: dict, figures: list[str]) -> str:
             if "model" in f["parameters"]:
                 L.append(f"{f['physics']} model: {f['parameters']['model']}.")
         L.append("")
+    if d.get("rejected"):
+        L += ["## Not findings", "",
+              "What lowered the error but is not physics the data support, and why:", ""]
+        for r in d["rejected"]:
+            L.append(f"- **{r['physics']}** (held-out gain {100 * r['heldout_gain']:.1f} %): {r['reason']}.")
+        L.append("")
     trends = [tr for tr in d.get("trends", []) or [] if tr.get("indicates") or "exponent" in tr]
     if trends:
         L += ["## Trends over excitation frequency", ""]
         for tr in trends:
             L.append(f"- {tr.get('evidence', '')}"
                      + (f" → indicates **{tr['indicates']}**" if tr.get("indicates") else ""))
+            per = tr.get("per_frequency")
+            if per:
+                keys = [k for k in ("K1", "K2", "K3", "s1", "s2", "C1", "Fc", "P", "J") if k in per]
+                L += ["", "| f [Hz] | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
+                for i, f in enumerate(per["frequency_hz"]):
+                    L.append(f"| {f:.3g} | " + " | ".join(f"{per[k][i]:.4g}" for k in keys) + " |")
         L.append("")
     rule = d.get("rule", "")
     L += ["## Decision rule", "", (rule[:1].upper() + rule[1:]).rstrip(".") + "."]
