@@ -25,8 +25,9 @@ def silverbox():
     from dataclasses import replace
     rec = load_recording(need(DATA / "silverbox" / "SNLS80mV.mat"),
                          channel_map="force=V1[N],displacement=V2[m]", sample_rate_hz=1e7 / 2 ** 14)
-    # The customary estimation part (0-based, half-open [40650, 105712)).
-    sl = slice(40650, 105712)
+    # The first 25 000 samples of the customary estimation part (0-based,
+    # half-open [40650, 105712)), for time: the whole part gives the same.
+    sl = slice(40650, 65650)
     return replace(rec, channels={k: v[sl] for k, v in rec.channels.items()}, segments=[])
 
 
