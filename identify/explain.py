@@ -530,11 +530,6 @@ _POSITIVE = {"hysteresis": "Fh", "unmodelled_mode": "mode_inertia", "quadratic_d
              "coulomb_friction": "Fc"}
 
 
-def _physical(term, coef):
-    key = "kh" if term == "hysteresis" and "kh" in coef else _POSITIVE.get(term)
-    return key is None or coef.get(key, 0.0) > 0
-
-
 #: A coefficient "differs" when it does so by this many jackknife standard
 #: errors (the folds are few, so this is about a one-sided 1 % level for a
 #: t distribution with 7 degrees of freedom).
@@ -687,7 +682,7 @@ def _score_sets(pr, X0, A, Xw, r0, w, sets, cache_key=None):
 #: Most kept samples the grid search of a hysteresis form runs its states
 #: over: long raw records are searched on their first part (the state needs
 #: the path from the start), then fitted on all of it.
-SEARCH_SAMPLES = 30000
+SEARCH_SAMPLES = 12000
 
 
 def _search_cuts(pr):
