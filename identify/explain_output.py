@@ -375,7 +375,9 @@ def build(result: ex.Result, *, response=None) -> dict:
     out["rule"] = (f"a term is accepted when it lowers the held-out restoring-force error by at least "
                    f"{100 * ex.MIN_GAIN:.0f} % on average over {pr.n_units} held-out units (segments or "
                    f"blocks, {pr.n_folds}-fold cross-validation) and a one-sided sign-flip test over "
-                   f"the units gives p <= {ex.MAX_P:g}")
+                   f"the units gives p <= {ex.MAX_P:g}, it beats every decoy (a generic shape naming no "
+                   f"physics) by the same score, and its parameters are physical and resolved; every "
+                   f"finding must survive removal from the final model by the same rule")
     return out
 
 

@@ -40,7 +40,7 @@ import numpy as np
 from . import catalogue as cat
 from . import explain as ex
 from .conditioning import _hinge_channels
-from .explain_output import fmt_param, param_units, params_text, physics_name
+from .explain_output import fmt_param, param_units, params_text, physics_name, where_text
 from .explain_response import to_simulation
 from .forcestate import _save_fig, _write_text, axis_labels
 from .simulate import simulate_hinge
@@ -847,6 +847,8 @@ def _rejected_text(t) -> str:
     """A rejected candidate, its evidence and why it failed."""
     p = getattr(t, "p", None)
     why = []
+    if getattr(t, "reason", None):
+        why.append(t.reason)
     if t.gain < ex.MIN_GAIN:
         why.append(f"gain below {100 * ex.MIN_GAIN:g} %")
     if p is not None and hasattr(ex, "MAX_P") and p > ex.MAX_P:
@@ -897,7 +899,7 @@ def summary_markdown(rec, result, d: dict, figures: list[str]) -> str:
         L.append(f"The baseline's held-out {force} NRMSE is {_pct(base['nrmse_heldout'])}.")
     L.append("")
     if fnd:
-        L += ["## Findings, in the order accepted", "",
+        L += ["## Findings, most important first (what removing each from the final model costs)", "",
               "| # | physics | parameters | held-out NRMSE before → after | mean gain per unit | "
               "significance | where |",
               "|---|---|---|---|---|---|---|"]
@@ -907,7 +909,8 @@ def summary_markdown(rec, result, d: dict, figures: list[str]) -> str:
             seg_txt = (", ".join(str(x) for x in segs[:8]) + (", …" if len(segs) > 8 else "")) or "-"
             fr = ", ".join(f"{x:g}" for x in w.get("frequency_hz", [])) or "-"
             ts = w.get("time_s", [float("nan")] * 2)
-            where = (f"{w.get('state', '-')}; segments {seg_txt}; t = {ts[0]:.1f}–{ts[1]:.1f} s; "
+            where = (where_text(w) if w.get("time_spans_s") else
+                     f"{w.get('state', '-')}; segments {seg_txt}; t = {ts[0]:.1f}–{ts[1]:.1f} s; "
                      f"f = {fr} Hz")
             L.append(f"| {i} | {f['physics']} | {params_text(f['parameters'], units)} | "
                      f"{_pct(f['heldout_nrmse_before'])} → {_pct(f['heldout_nrmse_after'])} | "

@@ -19,6 +19,10 @@ def to_simulation(model, q_range):
     J = c.get("J", 0.0)
     if not J > 0:
         return None
+    if "hysteresis" in model.terms and "kh" in c:
+        # identify.simulate has the Dahl element only: a Bouc-Wen or Iwan
+        # loop is not simulated rather than simulated wrong.
+        return None
     if "freeplay" in model.terms:
         s1, s2 = model.nl["freeplay"]
         K1, K2, K3 = c["K1"], c["K2"], c["K3"]
