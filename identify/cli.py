@@ -155,7 +155,7 @@ def cmd_explain(args) -> int:
     if warn:
         d.setdefault("warnings", []).append(warn)
     from .trends import frequency_trends
-    trend = frequency_trends(rec)
+    trend = frequency_trends(rec, result=result)
     if trend is not None:
         d["trends"] = [trend]
     print(summary(d, args.recording))

@@ -142,6 +142,8 @@ def prepare(rec) -> Prepared:
         raise RecordingError(rec.source, "too few usable samples after setting aside velocity reversals")
     _, rotational = _hinge_channels(rec)
     ctx = cat.Context(pieces=pieces, rotational=rotational, duration_s=rec.duration_s)
+    ctx.scales = (max(float(np.max(np.abs(ctx.stack("q")))), 1e-300),
+                  max(float(np.max(np.abs(ctx.stack("qd")))), 1e-300))
     # Units: each periodic piece is one; a raw piece is cut into blocks.
     unit = []
     nu = 0
@@ -238,6 +240,8 @@ def solve_normal(A, b):
     diagonal (a tiny ridge keeps an all-but-collinear candidate finite)."""
     d = np.sqrt(np.maximum(np.diag(A), 1e-300))
     An = A / d[:, None] / d[None, :] + 1e-10 * np.eye(len(d))
+    if b.ndim == 2:
+        return np.linalg.solve(An, b / d[:, None]) / d[:, None]
     return np.linalg.solve(An, b / d) / d
 
 
@@ -320,26 +324,46 @@ def _update_context(pr, m):
 def heldout_residuals(pr: Prepared, model: Model):
     """Residual of every kept sample predicted by the model fitted without
     its fold (nonlinear parameters as fitted on all data)."""
+    return heldout_fit(pr, model)[0]
+
+
+def heldout_fit(pr: Prepared, model: Model):
+    """Held-out residuals and the coefficients fitted without each fold
+    (a list of dicts, one per fold; fixed coefficients as given)."""
     if model.coef:
         _update_context(pr, model)
     X, names = design(pr, model)
     free = [i for i, n in enumerate(names) if n not in model.fixed]
     y = pr.y - sum((X[:, i] * model.fixed[n] for i, n in enumerate(names) if n in model.fixed),
                    np.zeros(len(pr.y)))
+    fixed = {n: model.fixed[n] for n in names if n in model.fixed}
     if not free:
-        return y
+        return y, [dict(fixed) for _ in range(pr.n_folds)]
     X = X[:, free]
     w = pr.w if pr.w is not None else np.ones(len(y))
     Xw = X * w[:, None]
     A = Xw.T @ X
     b = Xw.T @ y
     r = np.empty(len(y))
+    folds = []
     for k in range(pr.n_folds):
         te = pr.fold == k
         Xt = X[te]
         theta = solve_normal(A - Xw[te].T @ Xt, b - Xw[te].T @ y[te])
         r[te] = y[te] - Xt @ theta
-    return r
+        folds.append({**fixed, **{names[i]: float(v) for i, v in zip(free, theta)}})
+    return r, folds
+
+
+def jackknife_se(value_of, coef, folds):
+    """Delete-a-fold jackknife standard error of ``value_of(coef)``: the
+    folds are whole units, so the error holds however the residuals are
+    correlated inside a unit."""
+    if len(folds) < 2:
+        return float("inf")
+    v = np.array([value_of(c) for c in folds], float)
+    k = len(v)
+    return float(np.sqrt((k - 1) / k * np.sum((v - v.mean()) ** 2)))
 
 
 def unit_mse(pr, r):
@@ -372,11 +396,33 @@ class Trial:
     gain: float
     t: float
     p: float = 1.0
-    at_edge: bool = False   # nonlinear parameter on the edge of its grid, or unphysical sign
+    at_edge: bool = False   # nonlinear parameter on the edge of its grid
+    #: Why the fitted term is not the physics it names (unphysical or
+    #: unresolved parameters), or None.
+    reason: str | None = None
+    #: The model a sensor_delay column was built from (explain.delay_column).
+    built_on: Model | None = None
+    #: Index of the forward round that tried it.
+    round: int = -1
 
     @property
     def accepted(self):
-        return self.gain >= MIN_GAIN and self.p <= MAX_P and not self.at_edge
+        return (self.gain >= MIN_GAIN and self.p <= MAX_P and not self.at_edge
+                and self.reason is None)
+
+    @property
+    def why_not(self) -> str:
+        """The first reason the rule refuses it, in words ("" if accepted)."""
+        if self.reason is not None:
+            return self.reason
+        if self.at_edge:
+            return "its nonlinear parameter is at the edge of the searched grid"
+        if self.gain < MIN_GAIN:
+            return (f"it lowers the held-out error by only {100 * self.gain:.1f} % "
+                    f"(the rule asks {100 * MIN_GAIN:g} %)")
+        if self.p > MAX_P:
+            return f"its gain is not significant (sign-flip p = {self.p:.2g} > {MAX_P:g})"
+        return ""
 
 
 def sign_flip_p(d, *, n_draws=20000, seed=0):
@@ -405,6 +451,9 @@ def candidates(pr: Prepared, model: Model):
     for term in cat.LEFT_OUT:
         if term.name not in have:
             out.append((term.name, term.grid))
+            if term.name == "hysteresis":
+                # The richer loop shapes, chosen over Dahl by held-out evidence.
+                out += [(term.name, "bouc_wen"), (term.name, "iwan")]
     if not any(t.startswith("sensor_delay:") for t in have):
         for chn in pr.channels:
             out.append((f"sensor_delay:{chn}", None))
@@ -460,15 +509,20 @@ def try_term(pr, model, term, grid, base_unit):
         m.nl[term] = {"breaks": model.nl.get("freeplay") if "freeplay" in model.terms else None,
                       **{k: float(c[k]) for k in ("K1", "K2", "K3", "K", "k3") if k in c}}
     at_edge = False
-    if grid is not None:
+    if isinstance(grid, str):
+        m.nl[term], at_edge = _search_family(pr, m, term, grid)
+    elif grid is not None:
         m.nl[term] = _search_nl(pr, m, term, grid)
         # An optimum on the edge of the grid is not located: the data ask for
         # something outside the catalogue entry's range, not for this entry.
         at_edge = not (grid[0] * 1.02 < m.nl[term] < grid[-1] / 1.02)
     m = fit(pr, m)
-    um = unit_mse(pr, heldout_residuals(pr, m))
-    tr = _trial(term, m, um, base_unit)
-    tr.at_edge = at_edge or not _physical(term, m.coef)
+    r, folds = heldout_fit(pr, m)
+    tr = _trial(term, m, unit_mse(pr, r), base_unit)
+    tr.at_edge = at_edge
+    tr.reason = validity(pr, term, m, folds)
+    if term.startswith("sensor_delay:"):
+        tr.built_on = model
     return tr
 
 
@@ -479,9 +533,72 @@ _POSITIVE = {"hysteresis": "Fh", "unmodelled_mode": "mode_inertia", "quadratic_d
              "coulomb_friction": "Fc"}
 
 
-def _physical(term, coef):
+#: A coefficient "differs" when it does so by this many jackknife standard
+#: errors (the folds are few, so this is about a one-sided 1 % level for a
+#: t distribution with 7 degrees of freedom).
+N_SE = 3.0
+#: Smallest share of the kept samples in each of the three free-play regions
+#: for its stiffnesses and break points to be resolved by the data.
+MIN_REGION_SHARE = 0.02
+#: Smallest delay that counts, in sample periods: anti-alias chains differ in
+#: group delay by fractions of a sample (a sigma-delta filter against a
+#: linear-phase FIR, a laser's own filter), which a delay term would take up.
+MIN_DELAY_SAMPLES = 0.1
+
+
+def validity(pr, term, m, folds):
+    """Why the fitted ``term`` is not the physics it names, or None when its
+    parameters are physical and resolved by the data: a freeplay needs a
+    softer gap between stiffer sides, all stiffnesses non-negative, and
+    samples in all three regions; a cubic term must not make the local
+    stiffness negative where the record goes; a delay must exceed both its
+    uncertainty and what the sample rate resolves."""
+    c = m.coef
     key = _POSITIVE.get(term)
-    return key is None or coef.get(key, 0.0) > 0
+    if term == "hysteresis" and "kh" in c:
+        key = "kh"
+    if key is not None and not c.get(key, 0.0) > 0:
+        return f"its {key} = {c.get(key, 0.0):.3g} is not positive, so it is not {term}"
+    se = lambda f: jackknife_se(f, c, folds)
+    if term == "freeplay":
+        K = {k: c[k] for k in ("K1", "K2", "K3")}
+        for k, v in K.items():
+            if v < 0:
+                return f"it needs a negative stiffness ({k} = {v:.4g})"
+        for k in ("K1", "K3"):
+            d = K[k] - K["K2"]
+            if not d > N_SE * se(lambda cc, k=k: cc[k] - cc["K2"]):
+                return (f"its stiffnesses do not make a gap: {k} - K2 = {d:.3g} is not positive "
+                        f"beyond {N_SE:g} standard errors (K1, K2, K3 = {K['K1']:.4g}, "
+                        f"{K['K2']:.4g}, {K['K3']:.4g})")
+        s1, s2 = m.nl["freeplay"]
+        q = pr.ctx.stack("q")
+        share = [np.mean(q < s1), np.mean((q >= s1) & (q < s2)), np.mean(q >= s2)]
+        if min(share) < MIN_REGION_SHARE:
+            return (f"the data do not resolve its gap {s1:.4g}..{s2:.4g}: "
+                    f"{100 * min(share):.1f} % of the samples lie in its least visited region")
+    if term == "cubic_stiffness":
+        q = pr.ctx.stack("q")
+        qq = np.array([q.min(), q.max()]) ** 2
+        base = min(v for k, v in c.items() if k in ("K", "K1", "K2", "K3"))
+
+        def low(cc):
+            b = min(v for k, v in cc.items() if k in ("K", "K1", "K2", "K3"))
+            return b + 3 * cc["k3"] * qq.max() if cc["k3"] < 0 else b
+        if low(c) < -N_SE * se(low) and low(c) < 0 <= base:
+            return f"it makes the local stiffness negative ({low(c):.4g}) inside the recorded range"
+    if term.startswith("sensor_delay:"):
+        tau = c["delay_s"]
+        fs = pr.rec.sample_rate_hz
+        if abs(tau) < MIN_DELAY_SAMPLES / fs:
+            return (f"its delay {1e3 * tau:.4f} ms is below {MIN_DELAY_SAMPLES:g} sample period "
+                    f"({1e3 * MIN_DELAY_SAMPLES / fs:.4f} ms), which differences between anti-alias "
+                    "chains can produce")
+        e = se(lambda cc: cc["delay_s"])
+        if abs(tau) < N_SE * e:
+            return (f"its delay {1e3 * tau:.4f} ms is within {N_SE:g} standard errors "
+                    f"({1e3 * e:.4f} ms) of zero")
+    return None
 
 
 def _trial(term, m, um, base_unit):
@@ -515,14 +632,200 @@ def _search_nl(pr, m, term, grid):
     return float(np.exp(res.x))
 
 
+def _band_2d(p, Z):
+    """Columns of Z (samples x sets) through the piece's analysis band."""
+    from .spectral import band_gain
+    n = Z.shape[0]
+    if p.periodic:
+        F = np.fft.rfft(Z, axis=0)
+        n_fft = n
+    else:
+        F = np.fft.rfft(np.concatenate([Z, Z[::-1]]), axis=0)
+        n_fft = 2 * n
+    f = np.fft.rfftfreq(n_fft, 1.0 / p.rate_hz)
+    return np.fft.irfft(F * band_gain(f, p.edge_hz)[:, None], n_fft, axis=0)[:n]
+
+
+def _score_sets(pr, X0, A, Xw, r0, w, sets, cache_key=None):
+    """Profiled in-sample cost reduction of each parameter set of a
+    hysteresis form (its element stiffness must come out positive)."""
+    from . import hysteresis as hy
+    ctx = pr.ctx
+    cuts = _search_cuts(pr)
+    sub = _search_subset(pr, cuts)
+    if len(sub) < len(pr.y):
+        X0, Xw, w = X0[sub], Xw[sub], w[sub]
+        A = Xw.T @ X0
+        r0 = pr.y[sub] - X0 @ solve_normal(A, Xw.T @ pr.y[sub])
+    n = len(r0)
+    Zc = ctx.cache.get(cache_key) if cache_key is not None else None
+    chunk = max(8, int(1.5e7 // max(n, 1)))
+    score = np.full(len(sets), -np.inf)
+    parts = []
+    for c0 in range(0, len(sets), chunk):
+        part = sets[c0:c0 + chunk]
+        if Zc is not None:
+            Z = Zc[:, c0:c0 + len(part)].astype(float)
+        else:
+            Z = np.concatenate([_band_2d(p, hy.grid_states(p.q[:c], p.qd[:c], part,
+                                                             periodic=p.periodic))[p.keep[:c]]
+                                for p, c in zip(ctx.pieces, cuts) if c])
+            parts.append(Z.astype(np.float32))
+        Zp = Z - X0 @ solve_normal(A, Xw.T @ Z)
+        num = (Zp * w[:, None]).T @ r0
+        den = np.einsum("ij,ij->j", Zp * w[:, None], Zp)
+        ok = (num > 0) & (den > 0) & np.all(np.isfinite(Z), axis=0)
+        score[c0:c0 + len(part)] = np.where(ok, num * num / np.where(den > 0, den, 1.0), -np.inf)
+    if cache_key is not None and Zc is None and n * len(sets) <= 2e7:
+        # The first-stage states depend on the recording only: every round reuses them.
+        ctx.cache[cache_key] = np.concatenate(parts, axis=1)
+    return score
+
+
+#: Most kept samples the grid search of a hysteresis form runs its states
+#: over: long raw records are searched on their first part (the state needs
+#: the path from the start), then fitted on all of it.
+SEARCH_SAMPLES = 12000
+
+
+def _search_cuts(pr):
+    """Per piece, how many leading samples the family search uses."""
+    pieces = pr.ctx.pieces
+    n = sum(int(p.keep.sum()) for p in pieces)
+    if n <= SEARCH_SAMPLES:
+        return [len(p.q) for p in pieces]
+    f = SEARCH_SAMPLES / n
+    return [len(p.q) if p.periodic else max(int(f * len(p.q)), min(len(p.q), 64)) for p in pieces]
+
+
+def _search_subset(pr, cuts):
+    """Indices (into the stacked kept samples) of the samples the cuts keep."""
+    out, off = [], 0
+    for p, c in zip(pr.ctx.pieces, cuts):
+        idx = np.flatnonzero(p.keep)
+        out.append(off + np.flatnonzero(idx < c))
+        off += len(idx)
+    return np.concatenate(out)
+
+
+def _search_family(pr, m, term, form):
+    """A richer hysteresis form: a grid of its parameter sets scored at once
+    by the in-sample cost profiled over the other coefficients (a positive
+    element stiffness only), then two finer local grids around the best.
+    Returns the parameter set and whether the optimum lies on the edge of
+    the searched range."""
+    from . import hysteresis as hy
+    ctx = pr.ctx
+    q_all = ctx.stack("q")
+    q_scale = float(np.std(q_all)) or 1.0
+    radii = hy.iwan_radii(q_all) if form == "iwan" else None
+    sets = hy.family_grid(form, q_scale, radii)
+    base = m.copy()
+    base.terms = [t for t in base.terms if t != term]
+    X0, _ = design(pr, base)
+    w = pr.w if pr.w is not None else np.ones(len(pr.y))
+    Xw = X0 * w[:, None]
+    A = Xw.T @ X0
+    r0 = pr.y - X0 @ solve_normal(A, Xw.T @ pr.y)
+    score = _score_sets(pr, X0, A, Xw, r0, w, sets, cache_key=("family-grid", form))
+    g = int(np.argmax(score))
+    best, best_score = dict(sets[g]), score[g]
+    if form == "bouc_wen":
+        n = best["n"]
+        lo_a, hi_a = 0.1 / q_scale ** n, 30.0 / q_scale ** n
+        for da, dr in ((0.35, 0.2), (0.1, 0.05)):
+            la, rho = np.log(best["a"]), best["d"] / best["a"]
+            local = [{"form": "bouc_wen", "a": float(np.exp(la + x)), "d": float((rho + y) * np.exp(la + x)),
+                      "n": n} for x in np.linspace(-da, da, 7) for y in np.linspace(-dr, dr, 7)]
+            sc = _score_sets(pr, X0, A, Xw, r0, w, local)
+            k = int(np.argmax(sc))
+            if sc[k] > best_score:
+                best, best_score = local[k], sc[k]
+        rho = best["d"] / best["a"]
+        edge = not (lo_a * 1.02 < best["a"] < hi_a / 1.02) or abs(rho) >= hy.RHO_MAX
+    else:
+        for dl, dc in ((0.35, 0.5), (0.1, 0.15)):
+            lr, chi = np.log(best["r_max"]), best["chi"]
+            local = [{"form": "iwan", "r_max": float(np.exp(lr + x)), "chi": float(max(chi + y, -0.9)),
+                      "radii": best["radii"]} for x in np.linspace(-dl, dl, 7) for y in np.linspace(-dc, dc, 7)]
+            sc = _score_sets(pr, X0, A, Xw, r0, w, local)
+            k = int(np.argmax(sc))
+            if sc[k] > best_score:
+                best, best_score = local[k], sc[k]
+        edge = not (radii[4] * 1.02 < best["r_max"] < radii[-1] / 1.02)
+    return best, bool(edge)
+
+
+def _prefer_simple(ok):
+    """Of several accepted hysteresis forms keep one: Dahl unless a richer
+    form gains FORM_MARGIN more held-out error."""
+    from .hysteresis import FORM_MARGIN
+    hys = [t for t in ok if t.term == "hysteresis"]
+    if len(hys) < 2:
+        return ok
+    dahl = [t for t in hys if "Fh" in t.model.coef]
+    best = max(hys, key=lambda t: t.gain)
+    if dahl and best.gain < dahl[0].gain + FORM_MARGIN:
+        best = dahl[0]
+    return [t for t in ok if t.term != "hysteresis"] + [best]
+
+
+def _beat_decoys(pr, model, trials, cur_unit):
+    """Every candidate that would pass must lower the held-out error more
+    than each decoy (a generic shape naming no physics) does on the same
+    model: otherwise what it lowers is form error of the model."""
+    if not any(t.accepted for t in trials):
+        return
+    best, name = -np.inf, None
+    for d in cat.DECOYS:
+        m = model.copy()
+        m.terms.append(d)
+        m = fit(pr, m)
+        g = _trial(d, m, unit_mse(pr, heldout_residuals(pr, m)), cur_unit).gain
+        if g > best:
+            best, name = g, d
+    _update_context(pr, model)
+    for t in trials:
+        if t.accepted and t.gain <= best:
+            t.reason = (f"a generic shape that names no physics ({name.split(':')[1]}) lowers the held-out "
+                        f"error as much ({100 * best:.1f} % against {100 * t.gain:.1f} %): what it "
+                        "lowers is form error of the model, not this physics")
+
+
+def _complexity(t):
+    """Nonlinear parameters a candidate searched: 0 for a plain column set,
+    1 for one searched parameter, 2 or more for the richer hysteresis forms."""
+    nl = t.model.nl.get(t.term)
+    if t.term == "parameter_drift" or nl is None:
+        return 0
+    if isinstance(nl, dict):
+        return 2
+    return 1
+
+
+def _occam(ok):
+    """The best accepted candidate, except that a simpler one within the
+    margin of its held-out gain is preferred: a saturating hysteresis
+    element that slips at once is Coulomb friction, and the data do not
+    tell them apart."""
+    from .hysteresis import FORM_MARGIN
+    best = max(ok, key=lambda t: t.gain)
+    close = [t for t in ok if t.gain >= best.gain - FORM_MARGIN]
+    c = min(_complexity(t) for t in close)
+    return max((t for t in close if _complexity(t) == c), key=lambda t: t.gain)
+
+
 @dataclass
 class Result:
     prepared: Prepared
     baseline: Model
     final: Model
-    steps: list            # accepted Trials in order, with the model before each
-    trials: list           # every round's trials
+    steps: list            # surviving findings: (Trial against the final model without it, that model, its unit MSE)
+    trials: list           # every forward round's trials
     base_unit: np.ndarray
+    #: Terms that are not findings although the data "improved" with them:
+    #: (Trial, reason), reason in words.
+    rejected: list = field(default_factory=list)
 
 
 def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
@@ -537,28 +840,266 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
     base_unit = unit_mse(pr, heldout_residuals(pr, model))
     cur_unit = base_unit
     steps, rounds = [], []
-    for _ in range(max_terms):
-        trials = [try_term(pr, model, term, grid, cur_unit) for term, grid in candidates(pr, model)]
+    if base.fixed:
+        # A simulation with wrong numbers is the commonest reason it and a
+        # recording differ: first ask whether refitting the model's own
+        # parameters explains the mismatch, then search physics on top.
+        tr = parameter_error_trial(pr, base, base_unit)
+        rounds.append([tr])
+        tr.round = 0
+        if tr.accepted:
+            steps.append((tr, base, base_unit))
+            model, cur_unit = tr.model, tr.unit_mse
+    prog = _Progress()
+    for i in range(len(rounds), len(rounds) + max_terms):
+        cands = candidates(pr, model)
+        trials = []
+        for j, (term, grid) in enumerate(cands):
+            prog.say(f"round {i + 1}, candidate {j + 1}/{len(cands)}: {term}")
+            trials.append(try_term(pr, model, term, grid, cur_unit))
+        for t in trials:
+            t.round = i
         rounds.append(trials)
-        ok = [t for t in trials if t.accepted]
+        _beat_decoys(pr, model, trials, cur_unit)
+        ok = _prefer_simple([t for t in trials if t.accepted])
         if not ok:
             break
-        best = max(ok, key=lambda t: t.gain)
+        best = _occam(ok)
         refit = fit(pr, best.model, refine_breaks=True)
-        again = _trial(best.term, refit, unit_mse(pr, heldout_residuals(pr, refit)), cur_unit)
-        if again.accepted and _physical(best.term, refit.coef):
+        r, folds = heldout_fit(pr, refit)
+        again = _trial(best.term, refit, unit_mse(pr, r), cur_unit)
+        again.reason = validity(pr, best.term, refit, folds)
+        again.built_on, again.round = best.built_on, i
+        if again.accepted:
             best = again
         steps.append((best, model, cur_unit))
         model, cur_unit = best.model, best.unit_mse
+    rejected = _refused_in_rounds(rounds, steps)
+    prog.say("backward elimination")
+    model, steps, dropped = eliminate(pr, model, steps, base)
+    prog.done()
+    rejected += dropped
     # A linear baseline's offset is only a constant; once free play is
     # found it is the hinge's preload, and it is named when the data need it:
-    # taking it out must cost as much held-out error as a finding must gain.
+    # taking it out must cost as much held-out error as a finding must gain,
+    # and it must differ from what the force sensor reads with no drive.
     if "offset" in base.terms and "freeplay" in model.terms:
         without = fit(pr, Model([t for t in model.terms if t != "offset"], dict(model.nl)))
         um_without = unit_mse(pr, heldout_residuals(pr, without))
-        tr = _trial("offset", model, cur_unit, um_without)
+        r, folds = heldout_fit(pr, model)
+        tr = _trial("offset", model, unit_mse(pr, r), um_without)
+        tr.reason = _preload_reason(pr, model, folds)
         if tr.accepted:
             steps.append((tr, without, um_without))
             rounds.append([tr])
+        elif tr.gain >= MIN_GAIN and tr.p <= MAX_P:
+            rejected.append((tr, tr.reason))
     return Result(prepared=pr, baseline=base, final=model, steps=steps, trials=rounds,
-                  base_unit=base_unit)
+                  base_unit=base_unit, rejected=rejected)
+
+
+class _Progress:
+    """One overwritten progress line on a terminal's stderr, once a run has
+    taken more than 2 s (nothing when stderr is not a terminal)."""
+
+    def __init__(self, after_s=2.0):
+        import sys
+        import time
+        self.t0, self.after, self.shown, self.time = time.monotonic(), after_s, False, time.monotonic
+        self.out = sys.stderr if sys.stderr.isatty() else None
+
+    def say(self, what):
+        t = self.time() - self.t0
+        if self.out is not None and t > self.after:
+            self.out.write(f"\r\033[Kidentify explain: {what} ({t:.0f} s)")
+            self.out.flush()
+            self.shown = True
+
+    def done(self):
+        if self.shown:
+            self.out.write("\r\033[K")
+            self.out.flush()
+
+
+def _refused_in_rounds(rounds, steps):
+    """Candidates that passed the gain and significance of the rule but whose
+    parameters are not physical: one per physics, the strongest."""
+    taken = {t.term for t, _, _ in steps}
+    best = {}
+    for trials in rounds:
+        for t in trials:
+            if (t.term not in taken and t.reason is not None and t.gain >= MIN_GAIN
+                    and t.p <= MAX_P and (t.term not in best or t.gain > best[t.term].gain)):
+                best[t.term] = t
+    return [(t, t.reason) for t in sorted(best.values(), key=lambda t: -t.gain)]
+
+
+def parameter_error_trial(pr, base, base_unit):
+    """The fixed model with its own parameters refitted (break points
+    refined from the given ones), scored by the rule against the model as
+    given; the parameters that are off are named in ``nl["parameter_error"]``."""
+    free = fit(pr, Model(list(base.terms), dict(base.nl)), refine_breaks=True)
+    r, folds = heldout_fit(pr, free)
+    tr = _trial("parameter_error", free, unit_mse(pr, r), base_unit)
+    free.nl["parameter_error"] = _parameter_changes(pr, base, free, folds)
+    return tr
+
+
+def _parameter_changes(pr, base, free, folds):
+    """Which of the model's parameters are off and by how much: a parameter
+    is named when its refitted value differs from the given one beyond
+    N_SE jackknife errors AND correcting it alone (the others as given)
+    lowers the in-sample error by the rule's gain."""
+    rot = pr.ctx.rotational
+    um0 = unit_mse(pr, residual(pr, base))
+    vals = {k: v for k, v in free.coef.items() if k in base.coef}
+    if "freeplay" in base.nl and "freeplay" in free.nl:
+        vals["s1"], vals["s2"] = free.nl["freeplay"]
+    given = dict(base.coef)
+    if "freeplay" in base.nl:
+        given["s1"], given["s2"] = base.nl["freeplay"]
+    changes, gains = {}, {}
+    for k, v1 in vals.items():
+        v0 = given[k]
+        one = base.copy()
+        if k in ("s1", "s2"):
+            s1, s2 = one.nl["freeplay"]
+            one.nl["freeplay"] = (v1, s2) if k == "s1" else (s1, v1)
+            se = 0.0    # break points are not refitted per fold
+        else:
+            one.coef[k] = v1
+            one.fixed[k] = v1
+            se = jackknife_se(lambda c, k=k: c[k], free.coef, folds)
+        gains[k] = float(np.mean(1.0 - unit_mse(pr, residual(pr, one)) / np.maximum(um0, 1e-300)))
+        _update_context(pr, base)
+        rel = (v1 - v0) / abs(v0) if v0 != 0 and k not in ("s1", "s2", "P") else None
+        changes[k] = {"model": float(v0), "refit": float(v1), "relative": rel,
+                      "significant": bool(abs(v1 - v0) > N_SE * se), "gain_alone": gains[k]}
+    off = [k for k, c in changes.items() if c["significant"] and c["gain_alone"] >= MIN_GAIN]
+    if not off and changes:
+        off = [max(changes, key=lambda k: changes[k]["gain_alone"])]
+    off.sort(key=lambda k: -changes[k]["gain_alone"])
+    words = []
+    for i, k in enumerate(off):
+        c = changes[k]
+        d = c["refit"] - c["model"]
+        way = "higher" if d > 0 else "lower"
+        tail = " than the model's" if i == 0 else ""
+        if c["relative"] is not None:
+            words.append(f"{k} is {100 * abs(c['relative']):.1f} % {way}{tail}" if i == 0
+                         else f"{k} {100 * abs(c['relative']):.1f} % {way}")
+        elif k in ("s1", "s2"):
+            scale, u = (1e3, "mrad") if rot else (1e3, "mm")
+            words.append(f"{k} {'is ' if i == 0 else ''}{scale * abs(d):.2f} {u} {way}{tail}")
+        else:
+            words.append(f"{k} {'is ' if i == 0 else ''}{abs(d):.3g} {'N·m' if rot else 'N'} {way}{tail}")
+    return {"off": off, "summary": ", ".join(words), "changes": changes}
+
+
+def _without(pr, model, term, base=None):
+    """The model refitted without ``term`` (a free play falls back to the
+    linear stiffness it replaced; without ``parameter_error`` the baseline's
+    parameters are used as given again)."""
+    if term == "parameter_error":
+        m = model.copy()
+        m.fixed = dict(base.fixed)
+        for k in ("freeplay",):
+            if k in base.nl:
+                m.nl[k] = base.nl[k]
+        m.nl.pop("parameter_error", None)
+        m.coef = {}
+        return fit(pr, m)
+    m = model.copy()
+    m.terms = [t for t in m.terms if t != term]
+    m.nl.pop(term, None)
+    if term == "freeplay" and "linear_stiffness" not in m.terms:
+        m.terms.append("linear_stiffness")
+    m.coef = {}
+    return fit(pr, m)
+
+
+def eliminate(pr, model, steps, base=None):
+    """Backward elimination: every finding must survive removal from the
+    final model - dropping it must cost the rule's held-out gain with the
+    rule's significance, and its parameters in the final model must still be
+    physical. The weakest that fails is dropped and the rest re-tested, until
+    all survive. Returns the final model, the survivors as steps (most
+    important first) and the dropped ones with their reasons."""
+    order = {t.term: k for k, (t, _, _) in enumerate(steps)}
+    found = [t for t, _, _ in steps]
+    live = [t.term for t in found]
+    dropped = []
+    while True:
+        r, folds = heldout_fit(pr, model)
+        um = unit_mse(pr, r)
+        tests = {}
+        for term in live:
+            without = _without(pr, model, term, base)
+            um_w = unit_mse(pr, heldout_residuals(pr, without))
+            tr = _trial(term, model, um, um_w)
+            tr.reason = validity(pr, term, model, folds)
+            old = found[order[term]]
+            tr.built_on, tr.round, tr.at_edge = old.built_on, old.round, old.at_edge
+            tests[term] = (tr, without, um_w)
+        weak = [t for t in live if not tests[t][0].accepted]
+        if not weak:
+            break
+        worst = min(weak, key=lambda t: tests[t][0].gain)
+        tr = tests[worst][0]
+        earlier = [t for t in live if order[t] < order[worst]]
+        why = tr.why_not
+        if not tr.reason and tr.gain < MIN_GAIN:
+            why = (f"dropping it from the final model raises the held-out error by only "
+                   f"{100 * tr.gain:.1f} % (the rule asks {100 * MIN_GAIN:g} %)")
+        elif not tr.reason:
+            why = f"dropping it from the final model costs no significant error (p = {tr.p:.2g})"
+        if earlier:
+            names = " and ".join(_name(t) for t in earlier)
+            why += (f"; it only absorbs part of the shape residual that the {names} model leaves, "
+                    "not new physics")
+        dropped.append((tr, why))
+        model = tests[worst][1]
+        live.remove(worst)
+    kept = sorted((tests[t] for t in live), key=lambda s: -s[0].gain)
+    return model, kept, dropped
+
+
+def _name(term):
+    return "sensor_delay" if term.startswith("sensor_delay:") else term
+
+
+def rest_zero(pr):
+    """Mean load the sensor reads in the recording's rests (no drive), its
+    standard error and the number of rest samples; None without rests."""
+    rec = pr.rec
+    rests = [s for s in classify_segments(rec) if s.kind == "rest"]
+    if not rests:
+        return None
+    ch, _ = _hinge_channels(rec)
+    load = ch.get("moment")
+    if load is None:
+        return None
+    x = np.concatenate([load[s.slice()][len(load[s.slice()]) // 4:] for s in rests])
+    if len(x) < 20:
+        return None
+    # Blocks of 20 samples: the noise may be coloured by the anti-alias filter.
+    nb = len(x) // 20
+    means = x[:nb * 20].reshape(nb, 20).mean(axis=1)
+    se = float(np.std(means, ddof=1) / np.sqrt(nb)) if nb > 1 else float(np.std(x))
+    return float(np.mean(x)), se, len(x)
+
+
+def _preload_reason(pr, model, folds):
+    """Why the model's constant is not a preload of the hinge, or None. A
+    constant moment is also what a force-sensor offset adds: only rests
+    (no drive, so no hinge moment) show the sensor's zero."""
+    z = rest_zero(pr)
+    if z is None:
+        return ("a constant moment is indistinguishable from a force-sensor offset: the recording "
+                "has no rest (zero-drive) stretch that shows the sensor's zero")
+    P = model.coef["P"]
+    se = np.hypot(jackknife_se(lambda c: c["P"], model.coef, folds), z[1])
+    if abs(P - z[0]) < N_SE * se:
+        return (f"P = {P:.4g} is within {N_SE:g} standard errors of what the force sensor reads at "
+                f"rest ({z[0]:.4g}): a sensor offset, not a preload")
+    return None
