@@ -145,7 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", metavar="DIR", help="write the figures and a short summary")
     p.set_defaults(func=cmd_explain)
     from .structure.synth_cli import COMMANDS
-    for name, c in COMMANDS.items():
+    from .modal.update_cli import COMMANDS as MODAL_COMMANDS
+    for name, c in {**COMMANDS, **MODAL_COMMANDS}.items():
         p = sub.add_parser(name, help=c.HELP)
         c.add_arguments(p)
         p.set_defaults(func=c.run)
