@@ -50,7 +50,8 @@ def test_uff_mobility_end_to_end(case, capsys):
     for mo in js["modes"]:
         assert abs(mo["after_hz"] / mo["measured_hz"] - 1) < 0.005 and mo["mac_after"] > 0.98
     assert js["history"][-1]["max_change"] < js["tolerance"]
-    for name in ("mobility.png", "mode_shapes.png", "iterations.png"):
+    assert js["measured_modes_by"].startswith("sdypy-EMA")
+    for name in ("mobility.png", "mode_shapes.png", "iterations.png", "stabilisation.png"):
         assert (out / name).stat().st_size > 10_000
     # the improved model is an identify synth substructure, equal to the updated matrices
     toml = (out / "A_improved.toml").read_text()
@@ -86,7 +87,7 @@ def test_uff_negative_direction_flips_the_sign(tmp_path):
 
 def test_run_file_impact_results(case, tmp_path, capsys):
     d, m, rows, frfs = case
-    model = write_model(tmp_path)
+    model = write_model(tmp_path, extra="ema = false")
     with h5py.File(tmp_path / "run.h5", "w") as h:
         g = h.create_group("runs/impact1/frf")
         for k, fr in enumerate(frfs):

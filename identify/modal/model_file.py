@@ -35,10 +35,10 @@ PLATE_KEYS = {"vertices", "thickness", "E", "nu", "rho", "divisions", "element",
               "first_node_id"}
 GROUP_KEYS = {"name", "elements", "region", "polygon", "parameters", "stiffness", "mass"}
 UPDATE_KEYS = {"points", "exclude_widths", "tolerance", "max_iterations", "regularisation", "rule",
-               "f_min_hz", "f_max_hz", "modes", "residual"}
+               "f_min_hz", "f_max_hz", "modes", "residual", "ema"}
 UPDATE_DEFAULTS = {"points": 60, "exclude_widths": 3.0, "tolerance": 1e-6, "max_iterations": 30,
                    "regularisation": "tsvd", "rule": "gcv", "f_min_hz": None, "f_max_hz": None,
-                   "modes": None, "residual": True}
+                   "modes": None, "residual": True, "ema": True}
 
 
 @dataclass
@@ -220,8 +220,9 @@ def _check_options(src, o):
             raise ModelError(src, f"[update] {k} must be a non-negative number, got {v!r}")
     if o["modes"] is not None:
         pos_int("modes")
-    if not isinstance(o["residual"], bool):
-        raise ModelError(src, f"[update] residual must be true or false, got {o['residual']!r}")
+    for k in ("residual", "ema"):
+        if not isinstance(o[k], bool):
+            raise ModelError(src, f"[update] {k} must be true or false, got {o[k]!r}")
 
 
 def _plate(src, name, p):

@@ -127,12 +127,16 @@ def update_figures(out, folder: Path) -> list[Path]:
                     a.set_xlabel("measured point")
                 a.set_title(title, fontsize=8)
             axes[j, 0].set_ylabel(f"mode {j + 1}")
-        fig.suptitle("mode shapes: analytical / measured (quadrature picking) / improved", fontsize=10)
+        fig.suptitle("mode shapes: analytical / measured (" + out.json["measured_modes_by"] + ") / improved", fontsize=10)
         fig.tight_layout()
         p = folder / "mode_shapes.png"
         _save(fig, p)
         plt.close(fig)
         paths.append(p)
+
+    if out.ema is not None:
+        from .ema import stabilisation_figure
+        paths.append(stabilisation_figure(out.ema, f, c.H, folder / "stabilisation.png"))
 
     # iteration history
     h = res.history

@@ -60,9 +60,10 @@ class MeasuredSet:
         return sum(len(c.rows) for c in self.columns)
 
 
-def eigen(K, M, n_modes=None, f_cut_hz=None, shift=None):
+def eigen(K, M, n_modes=None, f_cut_hz=None, shift=None, k_hint=None):
     """Lowest modes of (K, M): all of them densely for small models, else by
-    shift-invert eigsh until the highest is above ``f_cut_hz`` (or ``n_modes``)."""
+    shift-invert eigsh up to ``f_cut_hz`` (or the ``n_modes`` lowest).
+    Returns (λ, Φ, complete)."""
     n = K.shape[0]
     if n <= DENSE_LIMIT and n_modes is None:
         lam, phi = la.eigh(K.toarray(), M.toarray())
@@ -71,15 +72,23 @@ def eigen(K, M, n_modes=None, f_cut_hz=None, shift=None):
         lam[np.abs(lam) < 1e-12 * np.abs(lam).max()] = 0.0
         return lam, phi, True
     sigma = -abs(shift) if shift else -1.0
-    k = n_modes or 40
+    k = n_modes or k_hint or 40
+    Kc, Mc = K.tocsc(), M.tocsc()
     while True:
         k = min(k, n - 2)
-        lam, phi = spla.eigsh(K.tocsc(), k=k, M=M.tocsc(), sigma=sigma, which="LM")
+        lam, phi = spla.eigsh(Kc, k=k, M=Mc, sigma=sigma, which="LM")
         order = np.argsort(lam)
         lam, phi = lam[order], phi[:, order]
-        if n_modes or f_cut_hz is None or lam[-1] >= (2 * np.pi * f_cut_hz) ** 2 or k >= n - 2:
+        lam[np.abs(lam) < 1e-10 * abs(lam[-1])] = 0.0
+        if n_modes or f_cut_hz is None or k >= n - 2:
             return lam, phi, False
-        k *= 2
+        f_k = natural_frequencies(lam[-1:])[0]
+        if f_k >= f_cut_hz:
+            keep = natural_frequencies(lam) <= f_cut_hz
+            keep[:max(int(keep.sum()), 1)] = True
+            return lam[keep], phi[:, keep], False
+        # plate-like modal density: the count grows about linearly with f
+        k = int(k * 1.25 * f_cut_hz / max(f_k, 1e-9)) + 4
 
 
 def natural_frequencies(lam):
@@ -95,20 +104,28 @@ class ModalFRF:
 
     def prepare(self, K, M, params, eta, cols, omega_max):
         t0 = time.perf_counter()
-        lam, phi, complete = eigen(K, M, self.n_modes, self.f_cut_hz, shift=0.01 * omega_max ** 2)
+        lam, phi, complete = eigen(K, M, self.n_modes, self.f_cut_hz, shift=0.01 * omega_max ** 2,
+                                   k_hint=getattr(self, "_k", None))
+        self._k = int(lam.size * 1.1) + 2
         self.lam, self.complete = lam, complete
         self.f_top_hz = natural_frequencies(lam[-1:])[0]
         cols = np.asarray(cols)
         B = phi
         self.n_res = 0
         if not complete and self.residual:
-            # Σ over the left-out modes of φφᵀ/(λ + σ), by one factorisation of K + σM
-            sigma = 0.01 * omega_max ** 2
+            # left-out modes: Σ φφᵀ/(λ − ω²) ≈ R1 + (ω² + σ) R2 with
+            # R1 = Σ φφᵀ/(λ + σ), R2 = Σ φφᵀ/(λ + σ)², both from the one
+            # factorisation of K + σM (second-order residual flexibility)
+            sigma = self.sigma = 0.01 * omega_max ** 2
             lu = spla.splu((K + sigma * M).tocsc())
             S = np.zeros((K.shape[0], cols.size))
             S[cols, np.arange(cols.size)] = 1.0
-            R = lu.solve(S) - phi @ ((phi[cols].T) / (lam + sigma)[:, None])
-            B = np.hstack([phi, R])
+            X1 = lu.solve(S)
+            X2 = lu.solve(np.asarray(M @ X1))
+            pc = phi[cols].T
+            R1 = X1 - phi @ (pc / (lam + sigma)[:, None])
+            R2 = X2 - phi @ (pc / ((lam + sigma) ** 2)[:, None])
+            B = np.hstack([phi, R1, R2])
             self.n_res = cols.size
         self.B, self.Bc, self.eta, self.cols = B, B[cols], eta, cols
         P, F = [], []
@@ -119,7 +136,11 @@ class ModalFRF:
             Br = B[rows]
             P.append(Br.T @ (Ar[:, rows] @ Br))
             F.append(Br.T @ Ar[:, cols].toarray())
-        self.P, self.F = np.array(P), np.array(F)
+        nb = B.shape[1]
+        # stacked as 2-D so that each frequency costs two BLAS products
+        self.P = np.ascontiguousarray(np.array(P).reshape(len(params) * nb, nb))
+        self.F = np.array(F)
+        self.nb = nb
         self._Fsel = {}
         self.kind_K = np.array([p.kind == "K" for p in params])
         self.timings["prepare_s"] = self.timings.get("prepare_s", 0.0) + time.perf_counter() - t0
@@ -128,7 +149,9 @@ class ModalFRF:
         d = 1.0 / (self.lam * (1 + 1j * self.eta) - w * w)
         top = d[:, None] * self.Bc[:, :self.lam.size].T
         if self.n_res:
-            return np.vstack([top, np.eye(self.n_res) / (1 + 1j * self.eta)])
+            I = np.eye(self.n_res)
+            g = 1.0 / (1 + 1j * self.eta)
+            return np.vstack([top, I * g, I * ((w * w + self.sigma) * g * g)])
         return top
 
     def at(self, w, meas_cols, Hx_cols):
@@ -142,11 +165,14 @@ class ModalFRF:
             key = (jc, ri.size, int(ri[0]) if ri.size else -1)
             Fs = self._Fsel.get(key)
             if Fs is None:
-                Fs = self._Fsel[key] = np.ascontiguousarray(self.F[:, :, ri])
-            # real matrices times complex vectors as two real products (no complex copy of P, F)
+                Fs = self._Fsel[key] = np.ascontiguousarray(self.F[:, :, ri].reshape(-1, ri.size))
+            # real matrices times complex vectors as real products (no complex copy of P, F)
             c = C[:, jc]
-            v = (self.P @ c.real + Fs @ E.real) + 1j * (self.P @ c.imag + Fs @ E.imag)   # (n_par, nb)
-            a = (C[:, ri].T @ v.T)                         # (nr, n_par)
+            cv = np.column_stack([c.real, c.imag])
+            ev = np.column_stack([E.real, E.imag])
+            pv = self.P @ cv + Fs @ ev
+            v = (pv[:, 0] + 1j * pv[:, 1]).reshape(-1, self.nb)     # (n_par, nb)
+            a = (C[:, ri].T @ v.T)                                  # (nr, n_par)
             out.append((ha, a))
         return out
 

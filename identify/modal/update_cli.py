@@ -37,16 +37,23 @@ class Outcome:
     modes0: tuple
     modes1: tuple
     measured_modes: tuple
+    ema: object = None
 
 
-def measured_modes(meas, peaks_hz):
-    """Measured natural frequencies (peaks of Σ|H|) and shapes by quadrature
-    picking: Im H at the peak, on the rows of the reference with most rows."""
+def measured_modes(meas, peaks_hz, use_ema=True):
+    """Measured natural frequencies and shapes on the rows of the reference
+    with most rows: by sdypy-EMA (LSCF + LSFD) near the peaks of Σ|H|, or,
+    with ``ema = false``, the peaks themselves and quadrature picking (Im H
+    at the peak). Returns (f, shapes, column, damping or None, EMAResult or None)."""
     col = max(meas.columns, key=lambda c: len(c.rows))
     f = meas.freq_hz
+    if use_ema and len(peaks_hz):
+        from .ema import identify_modes
+        r = identify_modes(f, col.H, peaks_hz)
+        return r.freq_hz, r.shapes, col, r.damping, r
     idx = [int(np.argmin(np.abs(f - p))) for p in peaks_hz]
     shapes = np.column_stack([col.H[:, k].imag for k in idx]) if idx else np.zeros((len(col.rows), 0))
-    return np.asarray(peaks_hz), shapes, col
+    return np.asarray(peaks_hz), shapes, col, None, None
 
 
 def _pair(mac_m):
@@ -72,9 +79,9 @@ def run_update(model_path, measured_paths, groups=None, run=None, verbose=print)
     if f_lo > f.max() or f_hi < f[f > 0].min() or f_lo >= f_hi:
         raise ModelError(model.source, f"[update] band {f_lo:g}–{f_hi:g} Hz lies outside the measured "
                                        f"frequency axis {f.min():g}–{f.max():g} Hz")
-    engine = ModalFRF(o["modes"], 3.0 * f_hi, o["residual"])
+    engine = ModalFRF(o["modes"], 2.5 * f_hi, o["residual"])
     K0, M0 = model.matrices(np.ones(len(model.parameters)))
-    lam0, phi0, complete = eigen(K0, M0, o["modes"], 3.0 * f_hi, shift=(2 * np.pi * f_hi) ** 2 * 0.01)
+    lam0, phi0, complete = eigen(K0, M0, o["modes"], 2.5 * f_hi, shift=(2 * np.pi * f_hi) ** 2 * 0.01)
     f_top = natural_frequencies(lam0)[-1]
     if complete and f_hi > f_top:
         raise ModelError(meas.sources[0], f"frequency axis reaches {f_hi:g} Hz, beyond the model's range: its "
@@ -105,8 +112,8 @@ def run_update(model_path, measured_paths, groups=None, run=None, verbose=print)
                     + " ".join(f"{v:.5f}" for v in h["factors"]))
     res = update(model, meas, engine, idx, verbose=say)
     K1, M1 = model.matrices(res.factors)
-    lam1, phi1, _ = eigen(K1, M1, o["modes"], 3.0 * f_hi, shift=(2 * np.pi * f_hi) ** 2 * 0.01)
-    fm, shapes, col = measured_modes(meas, peaks)
+    lam1, phi1, _ = eigen(K1, M1, o["modes"], 2.5 * f_hi, shift=(2 * np.pi * f_hi) ** 2 * 0.01)
+    fm, shapes, col, damping, ema = measured_modes(meas, peaks, o["ema"])
     mac0 = mac(phi0[col.rows], shapes) if shapes.size else np.zeros((phi0.shape[1], 0))
     mac1 = mac(phi1[col.rows], shapes) if shapes.size else np.zeros((phi1.shape[1], 0))
     p0, p1 = _pair(mac0), _pair(mac1)
@@ -122,7 +129,9 @@ def run_update(model_path, measured_paths, groups=None, run=None, verbose=print)
         "stacked_rank": res.rank, "equations": res.n_equations,
         "points_hz": [float(v) for v in res.points_hz],
         "measured_peaks_hz": [float(v) for v in fm],
-        "modes": [{"measured_hz": float(fm[j]), "before_hz": float(fa0[p0[j]]), "after_hz": float(fa1[p1[j]]),
+        "measured_modes_by": "sdypy-EMA LSCF/LSFD" if ema is not None else "peak picking, quadrature shapes",
+        "modes": [{"measured_hz": float(fm[j]),
+                   "measured_damping": None if damping is None else float(damping[j]), "before_hz": float(fa0[p0[j]]), "after_hz": float(fa1[p1[j]]),
                    "mac_before": float(mac0[p0[j], j]), "mac_after": float(mac1[p1[j], j])}
                   for j in range(len(fm))],
         "mac_after": mac1[sorted(set(p1))].tolist() if len(fm) else [],
@@ -130,7 +139,7 @@ def run_update(model_path, measured_paths, groups=None, run=None, verbose=print)
         "history": res.history,
         "modal_engine": {"modes": int(lam0.size), "complete": bool(complete), "residual": bool(engine.n_res > 0)},
     }
-    return Outcome(model, meas, res, js, (lam0, phi0), (lam1, phi1), (fm, shapes, col, idx))
+    return Outcome(model, meas, res, js, (lam0, phi0), (lam1, phi1), (fm, shapes, col, idx), ema)
 
 
 def _print(js):
