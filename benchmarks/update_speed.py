@@ -44,6 +44,10 @@ def truth(n):
 
 
 def make_data(a, path):
+    """Measured FRFs of the true model. With --data-by modes (for the largest
+    sizes on a loaded machine) they come from all modes up to 10× the band
+    plus the second-order residual: not exact receptances of the model, but
+    both sides update against the same data, so their factors are comparable."""
     import numpy as np
     from identify.modal.synthetic import receptance
     m = model(a.nx, a.ny, a.points)
@@ -54,7 +58,16 @@ def make_data(a, path):
     f = np.linspace(a.f_min, a.f_max, a.points)
     K, M = m.matrices(truth(len(m.parameters)))
     t = time.perf_counter()
-    H = receptance(K, M, m.loss_factor, rows, ref, f)
+    if a.data_by == "direct":
+        H = receptance(K, M, m.loss_factor, rows, ref, f)
+    else:
+        from identify.modal.rfm import ModalFRF
+        e = ModalFRF(None, 10.0 * a.f_max, True)
+        cols = np.unique(np.r_[rows, ref])
+        e.prepare(K, M, [], m.loss_factor, cols, 2 * np.pi * a.f_max)
+        pos = {int(r): k for k, r in enumerate(cols)}
+        ri, jc = np.array([pos[int(r)] for r in rows]), pos[ref]
+        H = np.column_stack([(e.Bc @ e._C(2 * np.pi * fk))[ri, jc] for fk in f])
     np.savez(path, H=H, rows=rows, ref=ref, f=f)
     return m.sub.n, time.perf_counter() - t
 
@@ -71,6 +84,23 @@ def child(part, a, data):
     idx = np.arange(d["f"].size)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t = time.perf_counter()
+    if part == "direct-sample":
+        # the baseline's cost per frequency point and iteration, timed on
+        # a.baseline_points of the points (same code path as a full run)
+        eng = DirectFRF()
+        K, M = m.matrices(np.ones(len(m.parameters)))
+        eng.prepare(K, M, m.parameters, m.loss_factor, np.unique(np.r_[d["rows"], d["ref"]]), 0)
+        cols = np.unique(np.r_[d["rows"], d["ref"]])
+        pos = {int(r): k for k, r in enumerate(cols)}
+        mc = [(np.array([pos[int(r)] for r in d["rows"]]), pos[int(d["ref"])])]
+        sel = np.linspace(0, d["f"].size - 1, a.baseline_points).round().astype(int)
+        for k in sel:
+            eng.at(2 * np.pi * d["f"][k], mc, [d["H"][:, k]])
+        dt = time.perf_counter() - t
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        print(json.dumps(dict(part=part, dof=m.sub.n, time_per_point_s=dt / sel.size, points_timed=int(sel.size),
+                              rss_model_mb=rss0 / 1024, peak_rss_mb=rss / 1024)))
+        return
     eng = ModalFRF(None, 2.5 * a.f_max, True) if part == "modal" else DirectFRF()
     r = update(m, meas, eng, idx)
     dt = time.perf_counter() - t
@@ -90,9 +120,13 @@ def main():
     ap.add_argument("--points", type=int, default=400)
     ap.add_argument("--f-min", type=float, default=5.0)
     ap.add_argument("--f-max", type=float, default=400.0)
-    ap.add_argument("--child")
+    ap.add_argument("--child", choices=["modal", "direct", "direct-sample"])
     ap.add_argument("--data")
     ap.add_argument("--only", choices=["modal", "direct"], help="run one side (for profiling)")
+    ap.add_argument("--baseline-points", type=int, default=0,
+                    help="time the baseline on this many points of one iteration and extrapolate to the "
+                         "modal side's iterations × all points, instead of running it in full")
+    ap.add_argument("--data-by", choices=["direct", "modes"], default="direct")
     a = ap.parse_args()
     if a.child:
         return child(a.child, a, a.data)
@@ -104,7 +138,9 @@ def main():
         res = {}
         for part in ((a.only,) if a.only else ("modal", "direct")):
             args = [sys.executable, __file__, "--child", part, "--data", data]
-            for k in ("nx", "ny", "rows", "points", "f_min", "f_max"):
+            if part == "direct" and a.baseline_points:
+                args[3] = "direct-sample"
+            for k in ("nx", "ny", "rows", "points", "f_min", "f_max", "baseline_points", "data_by"):
                 args += [f"--{k.replace('_', '-')}", str(getattr(a, k))]
             out = subprocess.run(args, capture_output=True, text=True, check=True)
             res[part] = json.loads(out.stdout.strip().splitlines()[-1])
@@ -113,13 +149,24 @@ def main():
         print(res[a.only])
         return
     mo, di = res["modal"], res["direct"]
-    for r, name in ((mo, f"modes ({mo['modes']}) + residual"), (di, "direct LU per point  ")):
-        print(f"{name}  {r['time_s']:8.2f} s   peak RSS {r['peak_rss_mb']:7.0f} MB (model alone "
-              f"{r['rss_model_mb']:.0f} MB)   {r['iterations']} iterations   max factor error "
-              f"{r['max_factor_error']:.2e}")
-    print(f"time ratio direct/modal: {di['time_s'] / mo['time_s']:.1f}x;  peak RSS ratio "
-          f"{di['peak_rss_mb'] / mo['peak_rss_mb']:.2f};  max |factor difference| "
-          f"{np.max(np.abs(np.array(mo['factors']) - np.array(di['factors']))):.2e}")
+    if a.baseline_points:
+        di["time_s"] = di["time_per_point_s"] * a.points * mo["iterations"]
+        print(f"modes ({mo['modes']}) + residual  {mo['time_s']:8.2f} s   peak RSS {mo['peak_rss_mb']:7.0f} MB "
+              f"(model alone {mo['rss_model_mb']:.0f} MB)   {mo['iterations']} iterations   max factor error "
+              f"{mo['max_factor_error']:.2e}")
+        print(f"direct LU per point   {di['time_per_point_s']:.3f} s per point (timed on {di['points_timed']}) × "
+              f"{a.points} points × {mo['iterations']} iterations = {di['time_s']:.0f} s (extrapolated)   "
+              f"peak RSS {di['peak_rss_mb']:7.0f} MB")
+        print(f"time ratio direct/modal: {di['time_s'] / mo['time_s']:.1f}x (baseline extrapolated);  peak RSS ratio "
+              f"{di['peak_rss_mb'] / mo['peak_rss_mb']:.2f}")
+    else:
+        for r, name in ((mo, f"modes ({mo['modes']}) + residual"), (di, "direct LU per point  ")):
+            print(f"{name}  {r['time_s']:8.2f} s   peak RSS {r['peak_rss_mb']:7.0f} MB (model alone "
+                  f"{r['rss_model_mb']:.0f} MB)   {r['iterations']} iterations   max factor error "
+                  f"{r['max_factor_error']:.2e}")
+        print(f"time ratio direct/modal: {di['time_s'] / mo['time_s']:.1f}x;  peak RSS ratio "
+              f"{di['peak_rss_mb'] / mo['peak_rss_mb']:.2f};  max |factor difference| "
+              f"{np.max(np.abs(np.array(mo['factors']) - np.array(di['factors']))):.2e}")
     print("modal side timings:", {k: round(v, 2) for k, v in mo["timings"].items()})
 
 
