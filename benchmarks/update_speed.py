@@ -134,7 +134,7 @@ def main():
         data = str(Path(tmp) / "meas.npz")
         n, tgen = make_data(a, data)
         print(f"plate {n} DOF, 20 groups, {a.rows} measured rows, {a.points} points {a.f_min:g}–{a.f_max:g} Hz "
-              f"(measured data by direct solves: {tgen:.1f} s)")
+              f"(measured data by {a.data_by}: {tgen:.1f} s)")
         res = {}
         for part in ((a.only,) if a.only else ("modal", "direct")):
             args = [sys.executable, __file__, "--child", part, "--data", data]

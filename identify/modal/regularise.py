@@ -10,6 +10,10 @@ with k or λ chosen by a stated rule:
   * L-curve: the corner of (log ‖r‖, log ‖x‖), as the point of largest
     curvature (Tikhonov, λ on a log grid) or of largest turning angle
     between successive truncation levels (TSVD).
+The level is chosen on the first iteration of the RFM, where the right-hand
+side still carries the model error, and kept for the later ones: once the
+model fits, b is noise alone and GCV would truncate to one singular value,
+freezing the other directions before they converge.
 Uncertainties: the covariance σ² V F² S⁻² Vᵀ of the filtered solution with
 σ² = ‖r‖² / (m − Σ filter), the residual variance of the stacked (weighted)
 equations, unscaled back to the parameters.
@@ -30,9 +34,12 @@ class Solution:
     kept: float          # number of kept singular values (TSVD) or Σ filter factors (Tikhonov)
     reg: float           # λ for Tikhonov, or the smallest kept singular value ratio for TSVD
     singular_values: np.ndarray
+    level: int = 0       # index of the chosen truncation level / λ on the grid
 
 
-def solve_regularised(A, b, method="tsvd", rule="gcv") -> Solution:
+def solve_regularised(A, b, method="tsvd", rule="gcv", fixed=None) -> Solution:
+    """``fixed``: the level chosen earlier (``Solution.level``) to reuse
+    instead of choosing again."""
     m, n = A.shape
     norms = np.linalg.norm(A, axis=0)
     norms = np.where(norms > 0, norms, 1.0)
@@ -54,7 +61,9 @@ def solve_regularised(A, b, method="tsvd", rule="gcv") -> Solution:
         rn.append(np.sqrt(r2))
         xn.append(np.sqrt(x2))
         gcv.append(r2 / dof ** 2)
-    if rule == "gcv":
+    if fixed is not None:
+        best = int(fixed)
+    elif rule == "gcv":
         best = int(np.argmin(gcv))
     else:
         best = _lcurve_corner(np.log(np.maximum(rn, 1e-300)), np.log(np.maximum(xn, 1e-300)), method)
@@ -65,7 +74,7 @@ def solve_regularised(A, b, method="tsvd", rule="gcv") -> Solution:
     sigma2 = rn[best] ** 2 / dof
     cov_z = (Vt.T * (F / s) ** 2) @ Vt * sigma2
     std = np.sqrt(np.diag(cov_z)) / norms
-    return Solution(x, std, float(F.sum()), float(pars[best]), s)
+    return Solution(x, std, float(F.sum()), float(pars[best]), s, best)
 
 
 def _lcurve_corner(lr, lx, method):
