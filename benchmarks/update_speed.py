@@ -84,6 +84,7 @@ def child(part, a, data):
     idx = np.arange(d["f"].size)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t = time.perf_counter()
+    cpu0 = time.process_time()
     if part == "direct-sample":
         # the baseline's cost per frequency point and iteration, timed on
         # a.baseline_points of the points (same code path as a full run)
@@ -98,7 +99,8 @@ def child(part, a, data):
             eng.at(2 * np.pi * d["f"][k], mc, [d["H"][:, k]])
         dt = time.perf_counter() - t
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-        print(json.dumps(dict(part=part, dof=m.sub.n, time_per_point_s=dt / sel.size, points_timed=int(sel.size),
+        print(json.dumps(dict(part=part, dof=m.sub.n, time_per_point_s=dt / sel.size,
+                              cpu_per_point_s=(time.process_time() - cpu0) / sel.size, points_timed=int(sel.size),
                               rss_model_mb=rss0 / 1024, peak_rss_mb=rss / 1024)))
         return
     eng = ModalFRF(None, 2.5 * a.f_max, True) if part == "modal" else DirectFRF()
@@ -107,7 +109,7 @@ def child(part, a, data):
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     err = float(np.max(np.abs(r.factors / truth(len(m.parameters)) - 1)))
     extra = {"modes": int(eng.lam.size)} if part == "modal" else {}
-    print(json.dumps(dict(part=part, dof=m.sub.n, time_s=dt, rss_model_mb=rss0 / 1024, peak_rss_mb=rss / 1024,
+    print(json.dumps(dict(part=part, dof=m.sub.n, time_s=dt, cpu_s=time.process_time() - cpu0, rss_model_mb=rss0 / 1024, peak_rss_mb=rss / 1024,
                           iterations=r.iterations, converged=r.converged, max_factor_error=err,
                           factors=r.factors.tolist(), timings=r.timings, **extra)))
 
@@ -167,6 +169,8 @@ def main():
         print(f"time ratio direct/modal: {di['time_s'] / mo['time_s']:.1f}x;  peak RSS ratio "
               f"{di['peak_rss_mb'] / mo['peak_rss_mb']:.2f};  max |factor difference| "
               f"{np.max(np.abs(np.array(mo['factors']) - np.array(di['factors']))):.2e}")
+    print(f"CPU seconds: modal {mo['cpu_s']:.1f}, direct "
+          + (f"{di['cpu_per_point_s']:.3f} per point" if a.baseline_points else f"{di['cpu_s']:.1f}"))
     print("modal side timings:", {k: round(v, 2) for k, v in mo["timings"].items()})
 
 
