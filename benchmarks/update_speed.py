@@ -7,13 +7,15 @@ frequency point and iteration, same run, same measured data, same points.
 
 The "measured" FRFs are those of the same plate with known group factors
 (±15 %), noise-free, computed once by the parent. Each side runs in its own
-subprocess so that its peak resident memory (ru_maxrss) is its own. Prints
+subprocess so that its peak resident memory (ru_maxrss) is its own, with
+one BLAS thread (OPENBLAS_NUM_THREADS=1, --blas-threads to change). Prints
 time, peak memory, iterations, the largest factor error of each side and
 the largest difference between the two sides' factors.
 """
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -129,6 +131,9 @@ def main():
                     help="time the baseline on this many points of one iteration and extrapolate to the "
                          "modal side's iterations × all points, instead of running it in full")
     ap.add_argument("--data-by", choices=["direct", "modes"], default="direct")
+    ap.add_argument("--blas-threads", default="1",
+                    help="BLAS threads of each side (default 1: the product's per-point products are small, "
+                         "and two threads on a shared 2-core machine made them 30x slower)")
     a = ap.parse_args()
     if a.child:
         return child(a.child, a, a.data)
@@ -144,7 +149,9 @@ def main():
                 args[3] = "direct-sample"
             for k in ("nx", "ny", "rows", "points", "f_min", "f_max", "baseline_points", "data_by"):
                 args += [f"--{k.replace('_', '-')}", str(getattr(a, k))]
-            out = subprocess.run(args, capture_output=True, text=True, check=True)
+            out = subprocess.run(args, capture_output=True, text=True, check=True,
+                                 env=dict(os.environ, OPENBLAS_NUM_THREADS=a.blas_threads,
+                                          OMP_NUM_THREADS=a.blas_threads))
             res[part] = json.loads(out.stdout.strip().splitlines()[-1])
     import numpy as np
     if a.only:
