@@ -187,8 +187,62 @@ class BreakpointProblem:
             theta = np.column_stack([np.full(len(theta), self.fixed_J), theta])
         return theta, cost
 
+    def _cost1(self, s1, s2):
+        """Profiled cost of one pair: the arithmetic of ``_normal_equations``
+        and ``_solve`` for a single pair without the batch machinery, which
+        costs more than the arithmetic here (the simplex polish calls this
+        one pair at a time)."""
+        x = self.x
+        i1 = int(np.searchsorted(x, s1))
+        i2 = int(np.searchsorted(x, s2))
+        cnt = self.count
+        if not (cnt[i1] >= self.min_count and cnt[i2] - cnt[i1] >= self.min_count
+                and cnt[-1] - cnt[i2] >= self.min_count and s2 > s1):
+            return np.inf
+        P = self.P
+        Lf = P[i1]
+        P2 = P[i2]
+        Mf = P2 - Lf
+        Rf = P[-1] - P2
+        d = s2 - s1
+        g = slice(self._G, self._G + 4)
+        xg = slice(self._XG, self._XG + 4)
+        W, WX, WXX, Y, XY = self._W, self._WX, self._WXX, self._Y, self._XY
+        A = np.empty((7, 7))
+        A[:4, :4] = self.GtG
+        A[:4, 4] = A[4, :4] = Lf[xg] - s1 * Lf[g]
+        A[:4, 5] = A[5, :4] = (Mf[xg] - s1 * Mf[g]) + d * Rf[g]
+        A[:4, 6] = A[6, :4] = Rf[xg] - s2 * Rf[g]
+        A[4, 4] = Lf[WXX] - 2 * s1 * Lf[WX] + s1 ** 2 * Lf[W]
+        A[5, 5] = Mf[WXX] - 2 * s1 * Mf[WX] + s1 ** 2 * Mf[W] + d ** 2 * Rf[W]
+        A[6, 6] = Rf[WXX] - 2 * s2 * Rf[WX] + s2 ** 2 * Rf[W]
+        A[4, 5] = A[5, 4] = A[4, 6] = A[6, 4] = 0.0
+        A[5, 6] = A[6, 5] = d * (Rf[WX] - s2 * Rf[W])
+        NQ, NQA = self._NQ, self._NQA
+        for col, part in ((4, Lf), (5, Mf), (6, Rf)):
+            A[col, col] -= part[NQ]
+            A[0, col] -= part[NQA]
+            A[col, 0] -= part[NQA]
+        b = np.empty(7)
+        b[:4] = self.Gty
+        b[4] = Lf[XY] - s1 * Lf[Y]
+        b[5] = (Mf[XY] - s1 * Mf[Y]) + d * Rf[Y]
+        b[6] = Rf[XY] - s2 * Rf[Y]
+        if self.fixed_J is not None:
+            A = A[1:, 1:]
+            b = b[1:]
+        # The batch's exact operations (a batch of one), so that a polish
+        # lands where it always did, to the last bit.
+        A, b = A[None], b[None]
+        dg = np.sqrt(np.maximum(np.einsum("kii->ki", A), 1e-300))
+        An = A / dg[:, :, None] / dg[:, None, :] + 1e-12 * np.eye(A.shape[1])
+        theta = np.linalg.solve(An, (b / dg)[..., None])[..., 0] / dg
+        return float((self.yty - np.einsum("ki,ki->k", theta, b))[0])
+
     def costs(self, s1, s2):
         """Profiled cost for each pair (inf where a region holds too few samples)."""
+        if np.ndim(s1) == 0 and np.ndim(s2) == 0:
+            return np.array([self._cost1(float(s1), float(s2))])
         A, b, ok = self._normal_equations(s1, s2)
         cost = np.full(len(ok), np.inf)
         if ok.any():

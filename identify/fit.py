@@ -99,8 +99,11 @@ class GroupData:
         return tuple(np.concatenate(v) for v in (q, qd, qdd, load, seg))
 
 
-def prepare(rec, segments) -> GroupData:
-    ch, _ = _hinge_channels(rec)
+def prepare(rec, segments, channels=None) -> GroupData:
+    """Cycle stacks and state derivers of ``segments``; ``channels``: the
+    recording's hinge channels when the caller has them already (one fit
+    prepares every frequency group from the same ones)."""
+    ch = channels if channels is not None else _hinge_channels(rec)[0]
     derivers, masks = [], []
     for seg in segments:
         stack = stack_cycles(ch, rec.sample_rate_hz, seg, seg.frequency_hz)
@@ -125,7 +128,17 @@ def _nrmse(sol: Solution, q, qd, qdd, load) -> float:
     return float(np.sqrt(np.mean(r ** 2)) / max(np.std(f_meas), 1e-300))
 
 
-def fit_group(gd: GroupData, source, *, label="", n_boot=100, seed=0, fixed_J=None) -> FitRow:
+@dataclass
+class _Point:
+    """A group's point estimate: stage 1 (which the bootstrap refits around),
+    the in-band stage 2 and the segment offsets."""
+
+    sol1: Solution
+    sol: Solution
+    offsets: np.ndarray | None
+
+
+def _point(gd: GroupData, source, label, fixed_J) -> _Point:
     if not gd.derivers:
         raise RecordingError(source, f"{label}: no sine segment holds two whole cycles")
     q, qd, qdd, load, seg = gd.arrays()
@@ -146,8 +159,15 @@ def fit_group(gd: GroupData, source, *, label="", n_boot=100, seed=0, fixed_J=No
         raise RecordingError(source, f"{label or 'segments'}: {e}") from None
     states = [d.states() for d in gd.derivers]
     sol = BandProblem(states, gd.masks, fixed_J=fixed_J, offsets=offsets, noise=noise).refine(sol1)
+    return _Point(sol1=sol1, sol=sol, offsets=offsets)
+
+
+def _row(gd: GroupData, pt: _Point, boots, label) -> FitRow:
+    q, qd, qdd, load, seg = gd.arrays()
+    offsets, sol = pt.offsets, pt.sol
+    if offsets is not None:
+        q = q + offsets[seg]
     params = {k: sol.as_dict()[k] for k in PARAMETER_NAMES}
-    boots = _bootstrap(gd, sol1, sol, offsets, n_boot, seed, fixed_J)
     stderr, ci = {}, {}
     if len(boots) > 1:
         for j, k in enumerate(PARAMETER_NAMES):
@@ -163,20 +183,91 @@ def fit_group(gd: GroupData, source, *, label="", n_boot=100, seed=0, fixed_J=No
                            {int(s.index): float(o) for s, o in zip(segs, offsets)}))
 
 
-def _bootstrap(gd: GroupData, sol, sol_band, offsets, n_boot, seed, fixed_J):
-    """Resample whole excitation cycles with replacement within each segment
+def fit_group(gd: GroupData, source, *, label="", n_boot=100, seed=0, fixed_J=None,
+              workers=None) -> FitRow:
+    pt = _point(gd, source, label, fixed_J)
+    boots = _bootstraps([(gd, pt, n_boot, seed, fixed_J)], workers)[0]
+    return _row(gd, pt, boots, label)
+
+
+#: Bootstrap replicates per task handed to a worker process.
+_CHUNK = 10
+#: What forked workers read: per job (GroupData, _Point, fixed_J, noise).
+_SHARED: list = []
+
+
+def default_workers() -> int:
+    """Worker processes for the bootstrap: the cores this process may use
+    (``IDENTIFY_WORKERS`` overrides; 1 = serial). Serial inside a worker
+    process of its own (no pools within pools) and where fork is missing."""
+    import multiprocessing as mp
+    import os
+
+    env = os.environ.get("IDENTIFY_WORKERS", "").strip()
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            pass
+    if mp.current_process().name != "MainProcess" or "fork" not in mp.get_all_start_methods():
+        return 1
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
+
+
+def _bootstraps(jobs, workers=None):
+    """Block bootstrap of every job ``(gd, point, n_boot, seed, fixed_J)``.
+
+    Resample whole excitation cycles with replacement within each segment
     (so the design of levels and frequencies is kept), average again and
     refit around the estimate with the first stage; each replicate then gets
-    the point estimate's band correction (deterministic, not noise)."""
-    if n_boot <= 0:
-        return np.empty((0, len(PARAMETER_NAMES)))
-    rng = np.random.default_rng(seed)
-    noise = gd.noise()
+    the point estimate's band correction (deterministic, not noise).
+
+    Every replicate's cycle weights are drawn here, in the order one serial
+    loop would draw them, and each replicate is a deterministic function of
+    its weights: the result is the same for any number of worker processes.
+    """
+    global _SHARED
+    draws = []
+    for gd, _, n_boot, seed, _ in jobs:
+        rng = np.random.default_rng(seed)
+        draws.append([[rng.multinomial(d.stack.n_cycles, np.full(d.stack.n_cycles, 1.0 / d.stack.n_cycles))
+                       for d in gd.derivers] for _ in range(max(n_boot, 0))])
+    tasks = [(j, ws[k:k + _CHUNK]) for j, ws in enumerate(draws) for k in range(0, len(ws), _CHUNK)]
+    shared = [(gd, pt, fixed_J, gd.noise()) for gd, pt, _, _, fixed_J in jobs]
+    n_workers = min(default_workers() if workers is None else max(1, int(workers)), len(tasks))
+    if n_workers > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        # Forked workers inherit the groups (no pickling of the cycle stacks).
+        _SHARED = shared
+        try:
+            with ProcessPoolExecutor(n_workers, mp_context=mp.get_context("fork")) as pool:
+                results = list(pool.map(_replicate_chunk, tasks))
+        finally:
+            _SHARED = []
+    else:
+        results = [_replicates(shared[j], ws) for j, ws in tasks]
+    out = [[] for _ in jobs]
+    for (j, _), res in zip(tasks, results):
+        out[j].extend(r for r in res if r is not None)
+    return [np.array(o) if o else np.empty((0, len(PARAMETER_NAMES))) for o in out]
+
+
+def _replicate_chunk(task):
+    j, ws = task
+    return _replicates(_SHARED[j], ws)
+
+
+def _replicates(shared, ws):
+    gd, pt, fixed_J, noise = shared
+    sol, sol_band, offsets = pt.sol1, pt.sol, pt.offsets
     hw = 0.15 * (sol.s2 - sol.s1) + 1e-12
     out = []
-    for _ in range(n_boot):
-        w = [rng.multinomial(d.stack.n_cycles, np.full(d.stack.n_cycles, 1.0 / d.stack.n_cycles))
-             for d in gd.derivers]
+    for w in ws:
         q, qd, qdd, load, seg = gd.arrays(weights=w)
         if offsets is not None:
             q = q + offsets[seg]
@@ -184,10 +275,11 @@ def _bootstrap(gd: GroupData, sol, sol_band, offsets, n_boot, seed, fixed_J):
             b = BreakpointProblem(q, qd, qdd, load, fixed_J=fixed_J, noise=noise).search(
                 window=(sol.s1, sol.s2, hw), refine=3)
         except ValueError:
+            out.append(None)
             continue
         b = shift(b, sol, sol_band)
         out.append([b.as_dict()[k] for k in PARAMETER_NAMES])
-    return np.array(out)
+    return out
 
 
 def _align_offsets(q, qd, qdd, load, seg, n_seg, fixed_J):
@@ -244,10 +336,16 @@ class FitReport:
         }
 
 
-def fit_recording(rec, *, n_boot=100, seed=0, fixed_J=None, warnings=()) -> FitReport:
+def fit_recording(rec, *, n_boot=100, seed=0, fixed_J=None, warnings=(), workers=None) -> FitReport:
     """Table 1 for a recording: a fit per excitation frequency, one for all
-    sine data together and the average of the per-frequency rows."""
-    segments = classify_segments(rec)
+    sine data together and the average of the per-frequency rows.
+
+    ``workers``: processes for the bootstrap (None: :func:`default_workers`);
+    the result does not depend on it."""
+    # The hinge channels (latency undone, tip to hinge) are computed once and
+    # shared by the classification and every group.
+    ch, rotational = _hinge_channels(rec)
+    segments = classify_segments(rec, ch.get("moment"))
     fs = rec.sample_rate_hz
     short = [s for s in segments if s.kind == "sine" and s.n_samples * s.frequency_hz / fs < 2.0]
     segments = [s for s in segments if s not in short]
@@ -255,17 +353,20 @@ def fit_recording(rec, *, n_boot=100, seed=0, fixed_J=None, warnings=()) -> FitR
     if not groups:
         raise RecordingError(rec.source, "holds no sine segment of at least two whole cycles "
                              "to fit Eq. 3 to (too short, or no sine excitation found)")
-    _, rotational = _hinge_channels(rec)
-    gds = [prepare(rec, g) for g in groups]
-    rows = []
-    for i, (g, gd) in enumerate(zip(groups, gds)):
-        label = f"{np.mean([s.frequency_hz for s in g]):.4g} Hz"
-        rows.append(fit_group(gd, rec.source, label=label, n_boot=n_boot, seed=seed + i,
-                              fixed_J=fixed_J))
+    gds = [prepare(rec, g, ch) for g in groups]
+    labels = [f"{np.mean([s.frequency_hz for s in g]):.4g} Hz" for g in groups]
     pooled = GroupData(derivers=[d for gd in gds for d in gd.derivers],
                        masks=[m for gd in gds for m in gd.masks], absolute=gds[0].absolute)
-    all_row = fit_group(pooled, rec.source, label="all sine", n_boot=n_boot, seed=seed + 99,
-                        fixed_J=fixed_J)
+    all_gds = gds + [pooled]
+    labels.append("all sine")
+    seeds = [seed + i for i in range(len(gds))] + [seed + 99]
+    points = [_point(gd, rec.source, lab, fixed_J) for gd, lab in zip(all_gds, labels)]
+    # One pool of workers for every group's replicates (the pooled group's
+    # are the slowest; spreading all of them evens the load).
+    boots = _bootstraps([(gd, pt, n_boot, sd, fixed_J) for gd, pt, sd in zip(all_gds, points, seeds)],
+                        workers)
+    rows = [_row(gd, pt, bt, lab) for gd, pt, bt, lab in zip(all_gds, points, boots, labels)]
+    all_row = rows.pop()
     avg = {k: float(np.mean([r.params[k] for r in rows])) for k in PARAMETER_NAMES}
     avg_se = {k: float(np.sqrt(np.sum([r.stderr.get(k, np.nan) ** 2 for r in rows])) / len(rows))
               for k in PARAMETER_NAMES}
