@@ -99,6 +99,16 @@ class GroupData:
         return tuple(np.concatenate(v) for v in (q, qd, qdd, load, seg))
 
 
+#: Analysis band edge of the fit, as a fraction of the sample rate. The
+#: recording's own anti-alias chain is not modelled (a sigma-delta's sinc^3
+#: droop, an analog filter's phase, a FIR's transition band: 1-3 % at
+#: 0.3-0.4 fs), and near the band edge the harmonics of friction jumps and
+#: stiffness kinks are what fixes J and C1: with the edge at 0.4 fs they came
+#: out 2 % off at frequencies whose harmonics fall there. At 0.25 fs every
+#: chain tried is flat to a fraction of a percent.
+FIT_BAND = 0.25
+
+
 def prepare(rec, segments, channels=None) -> GroupData:
     """Cycle stacks and state derivers of ``segments``; ``channels``: the
     recording's hinge channels when the caller has them already (one fit
@@ -112,7 +122,7 @@ def prepare(rec, segments, channels=None) -> GroupData:
         # Noise floors per segment: ranges, gains and sensor noise can differ
         # between dwells, and a record-wide figure would misjudge them all.
         floors = {k: noise_floor(v[seg.slice()]) for k, v in ch.items()}
-        d = Deriver(stack, floors)
+        d = Deriver(stack, floors, edge_hz=FIT_BAND * stack.rate_hz)
         derivers.append(d)
         masks.append(reversal_mask(d.states()))
     absolute = "angle" in ch

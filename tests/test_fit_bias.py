@@ -48,3 +48,58 @@ def test_naive_fit_is_biased_and_ours_is_not(hard_recording):
         # ...and ours does not.
         assert row.params["Fc"] == pytest.approx(truth["Fc"], rel=0.10)
         assert row.params["C1"] == pytest.approx(truth["C1"], rel=0.20)
+
+
+# --- Per-frequency bias on noise-free constant hinges (issue 9) ---------------
+
+from identify import formsim  # noqa: E402
+from identify.trends import frequency_trends  # noqa: E402
+
+FREQS = (5.0, 15.0, 30.0, 50.0)
+LEVELS = (0.8, 1.8, 3.4, 6.0)
+
+
+def _form(noise, seed=0):
+    # The independent simulator (solve_ivp with events, sigma-delta chain) at
+    # 2.5 kS/s, where the harmonics of the friction jumps reach the band edge.
+    d = formsim.stepped_sine(FREQS, LEVELS, min_duration_s=0.3)
+    return formsim.simulate(formsim.FormHinge.from_params(paper_hinge()), d, sample_rate_hz=2500.0,
+                            chain=formsim.FormChain(noise_frac=noise), seed=seed, rtol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def clean_recordings():
+    own = make_stepped_sine(params=paper_hinge(), levels=LEVELS, min_duration_s=0.5,
+                            chain=SensorChain(noise_frac=0.0))
+    return {"own": own, "form": _form(0.0)}
+
+
+@pytest.mark.parametrize("sim", ["own", "form"])
+def test_per_frequency_c1_and_j_unbiased_at_every_frequency(clean_recordings, sim):
+    """A constant hinge gives the same C1 and J at every frequency: C1 within
+    3 % and J within 2 % of the truth (the fit's band stays where the
+    recording's anti-alias chain is flat; at 0.4 fs the 15 Hz row of the
+    independent simulator came out C1 +2.1 %, J -2.2 %)."""
+    p = paper_hinge()
+    rep = fit_recording(clean_recordings[sim], n_boot=0)
+    assert [round(r.frequency_hz) for r in rep.per_frequency] == [5, 15, 30, 50]
+    for row in rep.per_frequency:
+        assert row.params["C1"] == pytest.approx(p.C1, rel=0.03), (sim, row.label)
+        assert row.params["J"] == pytest.approx(p.J, rel=0.02), (sim, row.label)
+        assert row.params["Fc"] == pytest.approx(p.Fc, rel=0.03), (sim, row.label)
+
+
+@pytest.mark.parametrize("sim", ["own", "form"])
+def test_no_c1_trend_on_a_constant_hinge(clean_recordings, sim):
+    """Noise-free, the bootstrap's standard errors shrink to nothing, so the
+    exponent itself must be negligible: C1 changing by less than 1.2 % per
+    decade of frequency, and no physics named."""
+    tr = frequency_trends(clean_recordings[sim], n_boot=10)
+    assert abs(tr["exponent"]) < 0.005, tr
+    assert tr["indicates"] is None, tr
+
+
+def test_c1_trend_within_two_standard_errors_on_noisy_independent_sim():
+    tr = frequency_trends(_form(0.01, seed=3), n_boot=20)
+    assert abs(tr["exponent"]) <= 2 * tr["exponent_stderr"], tr
+    assert tr["indicates"] is None, tr
