@@ -743,6 +743,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=2024)
     ap.add_argument("--only", choices=("null", "effect"), default=None,
                     help="run only the nulls or only the effect recordings of the plan (runs in parts)")
+    ap.add_argument("--limit", type=int, default=None,
+                    help="run only the first LIMIT recordings of the plan (after --only)")
     ap.add_argument("--trends", action=argparse.BooleanOptionalAction, default=None,
                     help="also run the C1 frequency trend as `identify explain` reports it "
                     "(default: on for form, off for own)")
@@ -771,6 +773,8 @@ def main(argv=None):
         specs = [s for s in specs if s["kind"] == "null"]
     elif args.only == "effect":
         specs = [s for s in specs if s["kind"] != "null"]
+    if args.limit is not None:
+        specs = specs[:args.limit]
     cache = args.cache if form else None
     if cache:
         os.makedirs(cache, exist_ok=True)

@@ -46,7 +46,19 @@ product's profiled cost, or all nine parameters are within 1 % of the
 product's. The product's search has no start: it grids the whole (s1, s2)
 plane, so its result does not depend on one.
 
+D. ``identify fit`` as shipped: 10^6 samples with its default bootstrap
+   (100 replicates per row), target <= 5 s on this two-core machine. Timed
+   end to end as the command runs it (``identify fit FILE --json``, a
+   subprocess: load, Table 1, bootstrap, JSON), and in-process against the
+   previous implementation (``identify/fit.py`` and ``breakpoints.py`` as of
+   ``--previous REV``, loaded from git: serial bootstrap, hinge channels
+   conditioned six times, no one-pair fast path; given the current analysis
+   band, whose change is one of results) and against the current one
+   on one worker; the three must agree (parameters to 1e-9, and the current
+   one's standard errors for one and for all workers exactly).
+
 Run:  /work/venv/bin/python benchmarks/fit_speed.py   (about 2-3 min)
+      /work/venv/bin/python benchmarks/fit_speed.py --part bootstrap   (D only)
 """
 
 from __future__ import annotations
@@ -142,6 +154,10 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3, help="timing repeats (minimum is kept)")
     ap.add_argument("--per-frequency-hinge", action="store_true",
                     help="simulate Table 1's row per frequency instead of one hinge (average row)")
+    ap.add_argument("--part", choices=("all", "bootstrap"), default="all",
+                    help="bootstrap: only D (identify fit with its default bootstrap)")
+    ap.add_argument("--previous", default="d9a51d4",
+                    help="git revision of the previous fit implementation for D")
     args = ap.parse_args(argv)
     R = max(1, args.repeat)
 
@@ -162,6 +178,9 @@ def main(argv=None):
           "(lsqnonlin defaults); "
           f"BLAS threads {os.environ['OPENBLAS_NUM_THREADS']}")
 
+    if args.part == "bootstrap":
+        bootstrap_speed(rec, args.previous, R)
+        return
     segs = classify_segments(rec)
     sines = [s for g in group_by_frequency(segs) for s in g]
     gd = prepare(rec, sines)
@@ -295,6 +314,91 @@ def main(argv=None):
     if n > 0:
         print(f"   local optima: least_squares {n - ok}/{n} random starts; product: none possible "
               "(no start, global grid)")
+
+    print()
+    bootstrap_speed(rec, args.previous, R)
+
+
+def previous_fit(rev):
+    """identify.fit as of ``rev`` (with its breakpoints module), loaded from
+    git into the identify package under other names; None if git cannot."""
+    import importlib.util
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    mods = {}
+    for name in ("breakpoints", "fit"):
+        try:
+            src = subprocess.run(["git", "-C", str(root), "show", f"{rev}:identify/{name}.py"],
+                                 capture_output=True, text=True, check=True).stdout
+        except (OSError, subprocess.CalledProcessError):
+            return None
+        src = src.replace("from .breakpoints import", "from ._prev_breakpoints import")
+        # The same analysis band as the current fit (its change is a
+        # deliberate change of results, not of speed).
+        from identify.fit import FIT_BAND
+        src = src.replace("d = Deriver(stack, floors)", f"d = Deriver(stack, floors, edge_hz={FIT_BAND!r} * stack.rate_hz)")
+        full = f"identify._prev_{name}"
+        spec = importlib.util.spec_from_loader(full, loader=None)
+        mod = importlib.util.module_from_spec(spec)
+        mod.__package__ = "identify"
+        sys.modules[full] = mod
+        exec(compile(src, f"<identify/{name}.py at {rev}>", "exec"), mod.__dict__)
+        mods[name] = mod
+    return mods["fit"]
+
+
+def bootstrap_speed(rec, rev, R):
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from identify import fit as cur
+    from identify.runfile import write_run
+
+    n_boot = 100
+    workers = cur.default_workers()
+    print(f"D. identify fit with its default bootstrap ({n_boot} replicates per row) on "
+          f"{rec.n_samples} samples; {workers} worker process(es) by default; target <= 5 s")
+    prev = previous_fit(rev)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "rec.h5"
+        write_run(path, rec)
+        from identify.load import load_recording
+        fns = {"current": lambda: cur.fit_recording(load_recording(path), n_boot=n_boot),
+               "current, 1 worker": lambda: cur.fit_recording(load_recording(path), n_boot=n_boot, workers=1)}
+        if prev is not None:
+            fns["previous"] = lambda: prev.fit_recording(load_recording(path), n_boot=n_boot)
+        exe = Path(sys.executable).with_name("identify")
+        out = Path(tmp) / "fit.json"
+
+        def cli():
+            subprocess.run([str(exe), "fit", str(path), "--json", str(out)], check=True,
+                           capture_output=True)
+            return json.loads(out.read_text())
+        fns["identify fit (CLI)"] = cli
+        t, res = interleaved(fns, R)
+    base = t.get("previous")
+    for k, v in t.items():
+        rel = f"  x{base / v:5.2f} faster than previous" if base else ""
+        print(f"   {k:22s} {v:7.2f} s{rel}" + ("   (target <= 5 s: " + ("met" if v <= 5 else "NOT met") + ")"
+                                               if k in ("identify fit (CLI)", "current") else ""))
+    a, b = res["current"].as_json(), res["current, 1 worker"].as_json()
+    same = json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+    print(f"   current on all workers and on one: {'identical JSON' if same else 'DIFFERENT'}")
+    if "previous" in res:
+        c = res["previous"].as_json()
+        rows = [(r, q) for r, q in zip(a["per_frequency"] + [a["all_sine"]], c["per_frequency"] + [c["all_sine"]])]
+        worst = max(abs(r[k] / q[k] - 1) for r, q in rows for k in NAMES)
+        worst_se = max(abs(r["stderr"][k] / q["stderr"][k] - 1) for r, q in rows for k in NAMES
+                       if q["stderr"].get(k))
+        print(f"   current vs previous: parameters agree to {worst:.1e} (relative), standard errors "
+              f"to {worst_se:.1e}")
+
 
 if __name__ == "__main__":
     main()

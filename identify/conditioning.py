@@ -79,9 +79,12 @@ def _undo_latency(rec, name, x):
     return spectral.advance(x, lat * rec.sample_rate_hz)
 
 
-def classify_segments(rec: Recording, load: np.ndarray | None = None) -> list[Segment]:
+def classify_segments(rec: Recording, load: np.ndarray | None = None, *,
+                      workers: int = 1, min_parallel: int = 200_000) -> list[Segment]:
     """The recording's segments (or ones found in the signal), each sine
-    segment with its excitation frequency measured from the data."""
+    segment with its excitation frequency measured from the data
+    (``workers`` > 1: segments classified in that many processes on long
+    records; the result is the same)."""
     fs = rec.sample_rate_hz
     if load is None:
         ch, _ = _hinge_channels(rec)
@@ -89,11 +92,22 @@ def classify_segments(rec: Recording, load: np.ndarray | None = None) -> list[Se
             raise RecordingError(rec.source, "needs a force or moment column")
         load = ch["moment"]
     segs = rec.segments or detect_segments(load, fs)
+    todo = [s for s in segs if s.kind != "rest" and s.n_samples >= 16]
+    if workers > 1 and len(todo) > 1 and sum(s.n_samples for s in todo) >= min_parallel:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(workers, len(todo)), mp_context=mp.get_context("fork")) as pool:
+            found = dict(zip((id(s) for s in todo),
+                             pool.map(classify, [load[s.slice()] for s in todo], [fs] * len(todo),
+                                      chunksize=max(1, len(todo) // (4 * workers)))))
+    else:
+        found = {id(s): classify(load[s.slice()], fs) for s in todo}
     out = []
-    for s in segs:
-        s = Segment(**vars(s))
-        if s.kind != "rest" and s.n_samples >= 16:
-            kind, f0 = classify(load[s.slice()], fs)
+    for s0 in segs:
+        s = Segment(**vars(s0))
+        if id(s0) in found:
+            kind, f0 = found[id(s0)]
             if s.kind in ("unknown", ""):
                 s.kind = kind
             if s.kind == "sine":

@@ -200,9 +200,12 @@ def fit_group(gd: GroupData, source, *, label="", n_boot=100, seed=0, fixed_J=No
     return _row(gd, pt, boots, label)
 
 
+#: Records shorter than this are classified and cycle-stacked in one process
+#: (forking and pickling the stacks back would cost more than it saves).
+PARALLEL_MIN_SAMPLES = 200_000
 #: Bootstrap replicates per task handed to a worker process.
 _CHUNK = 10
-#: What forked workers read: per job (GroupData, _Point, fixed_J, noise).
+#: What forked workers read: per job (GroupData, fixed_J, noise).
 _SHARED: list = []
 
 
@@ -227,7 +230,30 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _bootstraps(jobs, workers=None):
+class _forked_pool:
+    """A process pool whose forked workers inherit ``shared`` (the groups'
+    cycle stacks are never pickled)."""
+
+    def __init__(self, n_workers, shared):
+        self.n, self.shared = n_workers, shared
+
+    def __enter__(self):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        global _SHARED
+        _SHARED = self.shared
+        self.pool = ProcessPoolExecutor(self.n, mp_context=mp.get_context("fork"))
+        return self.pool
+
+    def __exit__(self, *exc):
+        global _SHARED
+        self.pool.shutdown(wait=True, cancel_futures=True)
+        _SHARED = []
+        return False
+
+
+def _bootstraps(jobs, workers=None, pool=None):
     """Block bootstrap of every job ``(gd, point, n_boot, seed, fixed_J)``.
 
     Resample whole excitation cycles with replacement within each segment
@@ -239,41 +265,62 @@ def _bootstraps(jobs, workers=None):
     loop would draw them, and each replicate is a deterministic function of
     its weights: the result is the same for any number of worker processes.
     """
-    global _SHARED
     draws = []
     for gd, _, n_boot, seed, _ in jobs:
         rng = np.random.default_rng(seed)
         draws.append([[rng.multinomial(d.stack.n_cycles, np.full(d.stack.n_cycles, 1.0 / d.stack.n_cycles))
                        for d in gd.derivers] for _ in range(max(n_boot, 0))])
-    tasks = [(j, ws[k:k + _CHUNK]) for j, ws in enumerate(draws) for k in range(0, len(ws), _CHUNK)]
-    shared = [(gd, pt, fixed_J, gd.noise()) for gd, pt, _, _, fixed_J in jobs]
-    n_workers = min(default_workers() if workers is None else max(1, int(workers)), len(tasks))
-    if n_workers > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        # Forked workers inherit the groups (no pickling of the cycle stacks).
-        _SHARED = shared
-        try:
-            with ProcessPoolExecutor(n_workers, mp_context=mp.get_context("fork")) as pool:
-                results = list(pool.map(_replicate_chunk, tasks))
-        finally:
-            _SHARED = []
+    tasks = [(j, pt, ws[k:k + _CHUNK]) for j, ((_, pt, _, _, _), ws) in enumerate(zip(jobs, draws))
+             for k in range(0, len(ws), _CHUNK)]
+    if pool is not None:
+        results = list(pool.map(_replicate_chunk, tasks))
     else:
-        results = [_replicates(shared[j], ws) for j, ws in tasks]
+        n_workers = min(default_workers() if workers is None else max(1, int(workers)), len(tasks))
+        shared = [(gd, fixed_J, gd.noise()) for gd, _, _, _, fixed_J in jobs]
+        if n_workers > 1:
+            with _forked_pool(n_workers, shared) as pool:
+                results = list(pool.map(_replicate_chunk, tasks))
+        else:
+            results = [_replicates(shared[j], pt, ws) for j, pt, ws in tasks]
     out = [[] for _ in jobs]
-    for (j, _), res in zip(tasks, results):
+    for (j, _, _), res in zip(tasks, results):
         out[j].extend(r for r in res if r is not None)
     return [np.array(o) if o else np.empty((0, len(PARAMETER_NAMES))) for o in out]
 
 
+def _prepare_groups(rec, groups, ch, n_workers):
+    """``prepare`` for every group, in worker processes on long records (the
+    cycle stacks come back pickled, which costs far less than the splines)."""
+    if (n_workers <= 1 or len(groups) < 2
+            or sum(s.n_samples for g in groups for s in g) < PARALLEL_MIN_SAMPLES):
+        return [prepare(rec, g, ch) for g in groups]
+    with _forked_pool(min(n_workers, len(groups)), [(rec, groups, ch)]) as pool:
+        return list(pool.map(_prepare_task, range(len(groups))))
+
+
+def _prepare_task(k):
+    rec, groups, ch = _SHARED[0]
+    return prepare(rec, groups[k], ch)
+
+
 def _replicate_chunk(task):
-    j, ws = task
-    return _replicates(_SHARED[j], ws)
+    j, pt, ws = task
+    return _replicates(_SHARED[j], pt, ws)
 
 
-def _replicates(shared, ws):
-    gd, pt, fixed_J, noise = shared
+def _point_task(task):
+    """A group's point estimate in a worker; a RecordingError comes back as
+    its parts (its constructor does not survive pickling)."""
+    j, source, label = task
+    gd, fixed_J, _ = _SHARED[j]
+    try:
+        return _point(gd, source, label, fixed_J)
+    except RecordingError as e:
+        return ("error", e.source, e.problem)
+
+
+def _replicates(shared, pt, ws):
+    gd, fixed_J, noise = shared
     sol, sol_band, offsets = pt.sol1, pt.sol, pt.offsets
     hw = 0.15 * (sol.s2 - sol.s1) + 1e-12
     out = []
@@ -355,7 +402,9 @@ def fit_recording(rec, *, n_boot=100, seed=0, fixed_J=None, warnings=(), workers
     # The hinge channels (latency undone, tip to hinge) are computed once and
     # shared by the classification and every group.
     ch, rotational = _hinge_channels(rec)
-    segments = classify_segments(rec, ch.get("moment"))
+    n_workers = default_workers() if workers is None else max(1, int(workers))
+    segments = classify_segments(rec, ch.get("moment"), workers=n_workers,
+                                 min_parallel=PARALLEL_MIN_SAMPLES)
     fs = rec.sample_rate_hz
     short = [s for s in segments if s.kind == "sine" and s.n_samples * s.frequency_hz / fs < 2.0]
     segments = [s for s in segments if s not in short]
@@ -363,18 +412,32 @@ def fit_recording(rec, *, n_boot=100, seed=0, fixed_J=None, warnings=(), workers
     if not groups:
         raise RecordingError(rec.source, "holds no sine segment of at least two whole cycles "
                              "to fit Eq. 3 to (too short, or no sine excitation found)")
-    gds = [prepare(rec, g, ch) for g in groups]
+    gds = _prepare_groups(rec, groups, ch, n_workers)
     labels = [f"{np.mean([s.frequency_hz for s in g]):.4g} Hz" for g in groups]
     pooled = GroupData(derivers=[d for gd in gds for d in gd.derivers],
                        masks=[m for gd in gds for m in gd.masks], absolute=gds[0].absolute)
     all_gds = gds + [pooled]
     labels.append("all sine")
     seeds = [seed + i for i in range(len(gds))] + [seed + 99]
-    points = [_point(gd, rec.source, lab, fixed_J) for gd, lab in zip(all_gds, labels)]
-    # One pool of workers for every group's replicates (the pooled group's
-    # are the slowest; spreading all of them evens the load).
-    boots = _bootstraps([(gd, pt, n_boot, sd, fixed_J) for gd, pt, sd in zip(all_gds, points, seeds)],
-                        workers)
+    if n_workers > 1:
+        # One pool for every group's point estimate, then every replicate.
+        shared = [(gd, fixed_J, gd.noise()) for gd in all_gds]
+        with _forked_pool(n_workers, shared) as pool:
+            # The pooled group is the slowest: first, so the rest fill in.
+            order = [len(all_gds) - 1] + list(range(len(all_gds) - 1))
+            futs = {j: pool.submit(_point_task, (j, rec.source, labels[j])) for j in order}
+            points = []
+            for j in range(len(all_gds)):
+                pt = futs[j].result()
+                if isinstance(pt, tuple):
+                    raise RecordingError(pt[1], pt[2])
+                points.append(pt)
+            boots = _bootstraps([(gd, pt, n_boot, sd, fixed_J)
+                                 for gd, pt, sd in zip(all_gds, points, seeds)], pool=pool)
+    else:
+        points = [_point(gd, rec.source, lab, fixed_J) for gd, lab in zip(all_gds, labels)]
+        boots = _bootstraps([(gd, pt, n_boot, sd, fixed_J) for gd, pt, sd in zip(all_gds, points, seeds)],
+                            workers=1)
     rows = [_row(gd, pt, bt, lab) for gd, pt, bt, lab in zip(all_gds, points, boots, labels)]
     all_row = rows.pop()
     avg = {k: float(np.mean([r.params[k] for r in rows])) for k in PARAMETER_NAMES}
