@@ -440,8 +440,15 @@ def _explain_row(row, rec, kind, truth, *, trends, sindy_too):
         # As `identify explain` reports it (identify/cli.py): the C1 trend over frequency.
         from identify.trends import frequency_trends
 
+        import inspect
+
         t = time.perf_counter()
-        tr = frequency_trends(rec)
+        # Newer engines let the trend name physics only when the final model
+        # holds the term: give it the result, as `identify explain` does.
+        if "result" in inspect.signature(frequency_trends).parameters:
+            tr = frequency_trends(rec, result=res)
+        else:
+            tr = frequency_trends(rec)
         row["trends_s"] = time.perf_counter() - t
         if tr is not None:
             row["trend_indicates"] = tr.get("indicates") or ""
