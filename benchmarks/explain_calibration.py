@@ -79,10 +79,35 @@ hysteresis, parameter_drift and unmodelled_mode have no polynomial signature
 here, so pysindy cannot name them by construction; its attribution is
 printed over all entries and over the three it can express.
 
+Form-error population (``--population form``): the same design of
+recordings from an independent simulator, :mod:`identify.formsim`
+(solve_ivp with events; nothing shared with identify.simulate or the
+catalogue), whose baseline differs in form from Eq. 3 and whose chain
+differs from ours, each recording drawing (seeded) its own departures:
+friction law coulomb / stiction / stribeck / tanh / arctan (static over
+kinetic 1.1-1.5; Stribeck velocity 0.005-0.05 rad/s, rounding scale
+0.001-0.01 rad/s), stops kinked or engaging over 5-25 % of the gap (half of
+them), a sigma-delta (sinc^3 + FIR) or analog 4-pole Butterworth anti-alias
+chain, an IEPE high-pass on force (0.003-0.03 Hz) and on acceleration
+(0.05-0.5 Hz) (half each), a laser low-pass 2-8 kHz with its latency
+documented (half); 0.5 s dwells (for time). Effects are aimed on Eq. 3's own
+trajectory and their size measured on the form simulator's (the concealed
+term's moment from the ODE states). Default 160 recordings = 100 null + 60
+with one effect; ``--only null|effect`` and ``--limit`` run it in parts,
+``--cache`` keeps the simulated recordings (a second run, e.g. after a
+change to explain, only re-runs explain). Extra figures: the share of nulls
+whose C1 trend names physics (``identify explain``'s trends), false
+discoveries by form departure, and precision: on recordings with exactly
+one concealed effect, the share with no second finding. pysindy is not run
+on this population.
+
 Run:    nohup /work/venv/bin/python benchmarks/explain_calibration.py > /tmp/explain_calibration.log 2>&1 &
         (360 recordings, ~20-40 min on 2 workers)
 Smoke:  /work/venv/bin/python benchmarks/explain_calibration.py --recordings 12
 Again:  /work/venv/bin/python benchmarks/explain_calibration.py --summary /tmp/explain_calibration.csv
+Form:   .venv/bin/python benchmarks/explain_calibration.py --population form --only null --workers 2
+        (100 nulls, ~1 min each per worker on a loaded machine: most of it solve_ivp),
+        then --only effect; --summary A.csv B.csv for the whole
 """
 
 from __future__ import annotations
