@@ -143,14 +143,32 @@ class Deriver:
             edge = max(0.85 * edge, min_edge)
         return edge
 
+    def cycle_states(self) -> dict:
+        """Every state of every single cycle, (n_cycles, samples_per_cycle)
+        per state: the operations are linear, so the states of any weighted
+        average of cycles are that average of these (a bootstrap replicate
+        then costs one weighted sum instead of FFTs)."""
+        if getattr(self, "_cyc", None) is None:
+            P = self.stack.samples_per_cycle
+            spec = {k: np.fft.rfft(v, axis=1) for k, v in self.stack.channels.items()}
+            # Only the states a CycleStates carries (the narrow-band q is not).
+            self._cyc = {k: np.fft.irfft(sum(spec[c] * g for c, g in self.ops[k].items()), P, axis=1)
+                         for k in ("q_wide", "qd", "qdd", "load")}
+        return self._cyc
+
     def states(self, weights=None) -> CycleStates:
-        avg = self.stack.average(weights)
         P = self.stack.samples_per_cycle
-        spec = {k: np.fft.rfft(v) for k, v in avg.items()}
         out = {}
-        for k, v in self.ops.items():
-            Y = sum(spec[c] * g for c, g in v.items())
-            out[k] = np.fft.irfft(Y, P)
+        if weights is not None:
+            w = np.asarray(weights, float)
+            w = w / w.sum()
+            out = {k: w @ v for k, v in self.cycle_states().items()}
+        else:
+            avg = self.stack.average()
+            spec = {k: np.fft.rfft(v) for k, v in avg.items()}
+            for k, v in self.ops.items():
+                Y = sum(spec[c] * g for c, g in v.items())
+                out[k] = np.fft.irfft(Y, P)
         return CycleStates(stack=self.stack, q=out["q_wide"], qd=out["qd"], qdd=out["qdd"],
                            load=out["load"], edge_hz=self.edge, noise=self.noise,
                            derived=self.derived, cov=self.cov)

@@ -419,6 +419,12 @@ def fit_recording(rec, *, n_boot=100, seed=0, fixed_J=None, warnings=(), workers
     all_gds = gds + [pooled]
     labels.append("all sine")
     seeds = [seed + i for i in range(len(gds))] + [seed + 99]
+    if n_boot > 0:
+        # Per-cycle states, once, before any worker forks (each replicate is
+        # then a weighted sum of them).
+        for gd in gds:
+            for d in gd.derivers:
+                d.cycle_states()
     if n_workers > 1:
         # One pool for every group's point estimate, then every replicate.
         shared = [(gd, fixed_J, gd.noise()) for gd in all_gds]
