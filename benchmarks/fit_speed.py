@@ -338,8 +338,9 @@ def previous_fit(rev):
         src = src.replace("from .breakpoints import", "from ._prev_breakpoints import")
         # The same analysis band as the current fit (its change is a
         # deliberate change of results, not of speed).
-        from identify.fit import FIT_BAND
-        src = src.replace("d = Deriver(stack, floors)", f"d = Deriver(stack, floors, edge_hz={FIT_BAND!r} * stack.rate_hz)")
+        src = src.replace("d = Deriver(stack, floors)",
+                          "from .fit import fit_edge_hz\n        d = Deriver(stack, floors, "
+                          "edge_hz=fit_edge_hz(stack.rate_hz, stack.frequency_hz))")
         full = f"identify._prev_{name}"
         spec = importlib.util.spec_from_loader(full, loader=None)
         mod = importlib.util.module_from_spec(spec)

@@ -105,8 +105,17 @@ class GroupData:
 #: 0.3-0.4 fs), and near the band edge the harmonics of friction jumps and
 #: stiffness kinks are what fixes J and C1: with the edge at 0.4 fs they came
 #: out 2 % off at frequencies whose harmonics fall there. At 0.25 fs every
-#: chain tried is flat to a fraction of a percent.
+#: chain tried is flat to a fraction of a percent. The band keeps at least
+#: FIT_HARMONICS harmonics of the excitation (up to 0.4 fs): with fewer, the
+#: kinks are too smooth to place (50 Hz at 2.5 kS/s: K3 -3.5 % at 0.25 fs,
+#: -2.5 % at 0.4 fs).
 FIT_BAND = 0.25
+FIT_HARMONICS = 20
+
+
+def fit_edge_hz(rate_hz, f0_hz):
+    """The fit's analysis band edge for one averaged cycle (see FIT_BAND)."""
+    return float(min(0.4 * rate_hz, max(FIT_BAND * rate_hz, FIT_HARMONICS * f0_hz)))
 
 
 def prepare(rec, segments, channels=None) -> GroupData:
@@ -122,7 +131,7 @@ def prepare(rec, segments, channels=None) -> GroupData:
         # Noise floors per segment: ranges, gains and sensor noise can differ
         # between dwells, and a record-wide figure would misjudge them all.
         floors = {k: noise_floor(v[seg.slice()]) for k, v in ch.items()}
-        d = Deriver(stack, floors, edge_hz=FIT_BAND * stack.rate_hz)
+        d = Deriver(stack, floors, edge_hz=fit_edge_hz(stack.rate_hz, stack.frequency_hz))
         derivers.append(d)
         masks.append(reversal_mask(d.states()))
     absolute = "angle" in ch
