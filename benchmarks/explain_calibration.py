@@ -79,10 +79,35 @@ hysteresis, parameter_drift and unmodelled_mode have no polynomial signature
 here, so pysindy cannot name them by construction; its attribution is
 printed over all entries and over the three it can express.
 
+Form-error population (``--population form``): the same design of
+recordings from an independent simulator, :mod:`identify.formsim`
+(solve_ivp with events; nothing shared with identify.simulate or the
+catalogue), whose baseline differs in form from Eq. 3 and whose chain
+differs from ours, each recording drawing (seeded) its own departures:
+friction law coulomb / stiction / stribeck / tanh / arctan (static over
+kinetic 1.1-1.5; Stribeck velocity 0.005-0.05 rad/s, rounding scale
+0.001-0.01 rad/s), stops kinked or engaging over 5-25 % of the gap (half of
+them), a sigma-delta (sinc^3 + FIR) or analog 4-pole Butterworth anti-alias
+chain, an IEPE high-pass on force (0.003-0.03 Hz) and on acceleration
+(0.05-0.5 Hz) (half each), a laser low-pass 2-8 kHz with its latency
+documented (half); 0.5 s dwells (for time). Effects are aimed on Eq. 3's own
+trajectory and their size measured on the form simulator's (the concealed
+term's moment from the ODE states). Default 160 recordings = 100 null + 60
+with one effect; ``--only null|effect`` and ``--limit`` run it in parts,
+``--cache`` keeps the simulated recordings (a second run, e.g. after a
+change to explain, only re-runs explain). Extra figures: the share of nulls
+whose C1 trend names physics (``identify explain``'s trends), false
+discoveries by form departure, and precision: on recordings with exactly
+one concealed effect, the share with no second finding. pysindy is not run
+on this population.
+
 Run:    nohup /work/venv/bin/python benchmarks/explain_calibration.py > /tmp/explain_calibration.log 2>&1 &
         (360 recordings, ~20-40 min on 2 workers)
 Smoke:  /work/venv/bin/python benchmarks/explain_calibration.py --recordings 12
 Again:  /work/venv/bin/python benchmarks/explain_calibration.py --summary /tmp/explain_calibration.csv
+Form:   .venv/bin/python benchmarks/explain_calibration.py --population form --only null --workers 2
+        (100 nulls, ~1 min each per worker on a loaded machine: most of it solve_ivp),
+        then --only effect; --summary A.csv B.csv for the whole
 """
 
 from __future__ import annotations
@@ -440,8 +465,15 @@ def _explain_row(row, rec, kind, truth, *, trends, sindy_too):
         # As `identify explain` reports it (identify/cli.py): the C1 trend over frequency.
         from identify.trends import frequency_trends
 
+        import inspect
+
         t = time.perf_counter()
-        tr = frequency_trends(rec)
+        # Newer engines let the trend name physics only when the final model
+        # holds the term: give it the result, as `identify explain` does.
+        if "result" in inspect.signature(frequency_trends).parameters:
+            tr = frequency_trends(rec, result=res)
+        else:
+            tr = frequency_trends(rec)
         row["trends_s"] = time.perf_counter() - t
         if tr is not None:
             row["trend_indicates"] = tr.get("indicates") or ""
@@ -743,6 +775,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=2024)
     ap.add_argument("--only", choices=("null", "effect"), default=None,
                     help="run only the nulls or only the effect recordings of the plan (runs in parts)")
+    ap.add_argument("--limit", type=int, default=None,
+                    help="run only the first LIMIT recordings of the plan (after --only)")
     ap.add_argument("--trends", action=argparse.BooleanOptionalAction, default=None,
                     help="also run the C1 frequency trend as `identify explain` reports it "
                     "(default: on for form, off for own)")
@@ -771,6 +805,8 @@ def main(argv=None):
         specs = [s for s in specs if s["kind"] == "null"]
     elif args.only == "effect":
         specs = [s for s in specs if s["kind"] != "null"]
+    if args.limit is not None:
+        specs = specs[:args.limit]
     cache = args.cache if form else None
     if cache:
         os.makedirs(cache, exist_ok=True)

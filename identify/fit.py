@@ -102,8 +102,30 @@ class GroupData:
         return tuple(np.concatenate(v) for v in (q, qd, qdd, load, seg))
 
 
-def prepare(rec, segments) -> GroupData:
-    ch, _ = _hinge_channels(rec)
+#: Analysis band edge of the fit, as a fraction of the sample rate. The
+#: recording's own anti-alias chain is not modelled (a sigma-delta's sinc^3
+#: droop, an analog filter's phase, a FIR's transition band: 1-3 % at
+#: 0.3-0.4 fs), and near the band edge the harmonics of friction jumps and
+#: stiffness kinks are what fixes J and C1: with the edge at 0.4 fs they came
+#: out 2 % off at frequencies whose harmonics fall there. At 0.25 fs every
+#: chain tried is flat to a fraction of a percent. The band keeps at least
+#: FIT_HARMONICS harmonics of the excitation (up to 0.4 fs): with fewer, the
+#: kinks are too smooth to place (50 Hz at 2.5 kS/s: K3 -3.5 % at 0.25 fs,
+#: -2.5 % at 0.4 fs).
+FIT_BAND = 0.25
+FIT_HARMONICS = 20
+
+
+def fit_edge_hz(rate_hz, f0_hz):
+    """The fit's analysis band edge for one averaged cycle (see FIT_BAND)."""
+    return float(min(0.4 * rate_hz, max(FIT_BAND * rate_hz, FIT_HARMONICS * f0_hz)))
+
+
+def prepare(rec, segments, channels=None) -> GroupData:
+    """Cycle stacks and state derivers of ``segments``; ``channels``: the
+    recording's hinge channels when the caller has them already (one fit
+    prepares every frequency group from the same ones)."""
+    ch = channels if channels is not None else _hinge_channels(rec)[0]
     derivers, masks = [], []
     for seg in segments:
         stack = stack_cycles(ch, rec.sample_rate_hz, seg, seg.frequency_hz)
@@ -112,7 +134,7 @@ def prepare(rec, segments) -> GroupData:
         # Noise floors per segment: ranges, gains and sensor noise can differ
         # between dwells, and a record-wide figure would misjudge them all.
         floors = {k: noise_floor(v[seg.slice()]) for k, v in ch.items()}
-        d = Deriver(stack, floors)
+        d = Deriver(stack, floors, edge_hz=fit_edge_hz(stack.rate_hz, stack.frequency_hz))
         derivers.append(d)
         masks.append(reversal_mask(d.states()))
     absolute = "angle" in ch
@@ -128,7 +150,17 @@ def _nrmse(sol: Solution, q, qd, qdd, load) -> float:
     return float(np.sqrt(np.mean(r ** 2)) / max(np.std(f_meas), 1e-300))
 
 
-def fit_group(gd: GroupData, source, *, label="", n_boot=100, seed=0, fixed_J=None) -> FitRow:
+@dataclass
+class _Point:
+    """A group's point estimate: stage 1 (which the bootstrap refits around),
+    the in-band stage 2 and the segment offsets."""
+
+    sol1: Solution
+    sol: Solution
+    offsets: np.ndarray | None
+
+
+def _point(gd: GroupData, source, label, fixed_J) -> _Point:
     if not gd.derivers:
         raise RecordingError(source, f"{label}: no sine segment holds two whole cycles")
     q, qd, qdd, load, seg = gd.arrays()
@@ -149,8 +181,15 @@ def fit_group(gd: GroupData, source, *, label="", n_boot=100, seed=0, fixed_J=No
         raise RecordingError(source, f"{label or 'segments'}: {e}") from None
     states = [d.states() for d in gd.derivers]
     sol = BandProblem(states, gd.masks, fixed_J=fixed_J, offsets=offsets, noise=noise).refine(sol1)
+    return _Point(sol1=sol1, sol=sol, offsets=offsets)
+
+
+def _row(gd: GroupData, pt: _Point, boots, label) -> FitRow:
+    q, qd, qdd, load, seg = gd.arrays()
+    offsets, sol = pt.offsets, pt.sol
+    if offsets is not None:
+        q = q + offsets[seg]
     params = {k: sol.as_dict()[k] for k in PARAMETER_NAMES}
-    boots = _bootstrap(gd, sol1, sol, offsets, n_boot, seed, fixed_J)
     stderr, ci = {}, {}
     if len(boots) > 1:
         for j, k in enumerate(PARAMETER_NAMES):
@@ -166,20 +205,138 @@ def fit_group(gd: GroupData, source, *, label="", n_boot=100, seed=0, fixed_J=No
                            {int(s.index): float(o) for s, o in zip(segs, offsets)}))
 
 
-def _bootstrap(gd: GroupData, sol, sol_band, offsets, n_boot, seed, fixed_J):
-    """Resample whole excitation cycles with replacement within each segment
+def fit_group(gd: GroupData, source, *, label="", n_boot=100, seed=0, fixed_J=None,
+              workers=None) -> FitRow:
+    pt = _point(gd, source, label, fixed_J)
+    boots = _bootstraps([(gd, pt, n_boot, seed, fixed_J)], workers)[0]
+    return _row(gd, pt, boots, label)
+
+
+#: Records shorter than this are classified and cycle-stacked in one process
+#: (forking and pickling the stacks back would cost more than it saves).
+PARALLEL_MIN_SAMPLES = 200_000
+#: Bootstrap replicates per task handed to a worker process.
+_CHUNK = 10
+#: What forked workers read: per job (GroupData, fixed_J, noise).
+_SHARED: list = []
+
+
+def default_workers() -> int:
+    """Worker processes for the bootstrap: the cores this process may use
+    (``IDENTIFY_WORKERS`` overrides; 1 = serial). Serial inside a worker
+    process of its own (no pools within pools) and where fork is missing."""
+    import multiprocessing as mp
+    import os
+
+    env = os.environ.get("IDENTIFY_WORKERS", "").strip()
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            pass
+    if mp.current_process().name != "MainProcess" or "fork" not in mp.get_all_start_methods():
+        return 1
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
+
+
+class _forked_pool:
+    """A process pool whose forked workers inherit ``shared`` (the groups'
+    cycle stacks are never pickled)."""
+
+    def __init__(self, n_workers, shared):
+        self.n, self.shared = n_workers, shared
+
+    def __enter__(self):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        global _SHARED
+        _SHARED = self.shared
+        self.pool = ProcessPoolExecutor(self.n, mp_context=mp.get_context("fork"))
+        return self.pool
+
+    def __exit__(self, *exc):
+        global _SHARED
+        self.pool.shutdown(wait=True, cancel_futures=True)
+        _SHARED = []
+        return False
+
+
+def _bootstraps(jobs, workers=None, pool=None):
+    """Block bootstrap of every job ``(gd, point, n_boot, seed, fixed_J)``.
+
+    Resample whole excitation cycles with replacement within each segment
     (so the design of levels and frequencies is kept), average again and
     refit around the estimate with the first stage; each replicate then gets
-    the point estimate's band correction (deterministic, not noise)."""
-    if n_boot <= 0:
-        return np.empty((0, len(PARAMETER_NAMES)))
-    rng = np.random.default_rng(seed)
-    noise = gd.noise()
+    the point estimate's band correction (deterministic, not noise).
+
+    Every replicate's cycle weights are drawn here, in the order one serial
+    loop would draw them, and each replicate is a deterministic function of
+    its weights: the result is the same for any number of worker processes.
+    """
+    draws = []
+    for gd, _, n_boot, seed, _ in jobs:
+        rng = np.random.default_rng(seed)
+        draws.append([[rng.multinomial(d.stack.n_cycles, np.full(d.stack.n_cycles, 1.0 / d.stack.n_cycles))
+                       for d in gd.derivers] for _ in range(max(n_boot, 0))])
+    tasks = [(j, pt, ws[k:k + _CHUNK]) for j, ((_, pt, _, _, _), ws) in enumerate(zip(jobs, draws))
+             for k in range(0, len(ws), _CHUNK)]
+    if pool is not None:
+        results = list(pool.map(_replicate_chunk, tasks))
+    else:
+        n_workers = min(default_workers() if workers is None else max(1, int(workers)), len(tasks))
+        shared = [(gd, fixed_J, gd.noise()) for gd, _, _, _, fixed_J in jobs]
+        if n_workers > 1:
+            with _forked_pool(n_workers, shared) as pool:
+                results = list(pool.map(_replicate_chunk, tasks))
+        else:
+            results = [_replicates(shared[j], pt, ws) for j, pt, ws in tasks]
+    out = [[] for _ in jobs]
+    for (j, _, _), res in zip(tasks, results):
+        out[j].extend(r for r in res if r is not None)
+    return [np.array(o) if o else np.empty((0, len(PARAMETER_NAMES))) for o in out]
+
+
+def _prepare_groups(rec, groups, ch, n_workers):
+    """``prepare`` for every group, in worker processes on long records (the
+    cycle stacks come back pickled, which costs far less than the splines)."""
+    if (n_workers <= 1 or len(groups) < 2
+            or sum(s.n_samples for g in groups for s in g) < PARALLEL_MIN_SAMPLES):
+        return [prepare(rec, g, ch) for g in groups]
+    with _forked_pool(min(n_workers, len(groups)), [(rec, groups, ch)]) as pool:
+        return list(pool.map(_prepare_task, range(len(groups))))
+
+
+def _prepare_task(k):
+    rec, groups, ch = _SHARED[0]
+    return prepare(rec, groups[k], ch)
+
+
+def _replicate_chunk(task):
+    j, pt, ws = task
+    return _replicates(_SHARED[j], pt, ws)
+
+
+def _point_task(task):
+    """A group's point estimate in a worker; a RecordingError comes back as
+    its parts (its constructor does not survive pickling)."""
+    j, source, label = task
+    gd, fixed_J, _ = _SHARED[j]
+    try:
+        return _point(gd, source, label, fixed_J)
+    except RecordingError as e:
+        return ("error", e.source, e.problem)
+
+
+def _replicates(shared, pt, ws):
+    gd, fixed_J, noise = shared
+    sol, sol_band, offsets = pt.sol1, pt.sol, pt.offsets
     hw = 0.15 * (sol.s2 - sol.s1) + 1e-12
     out = []
-    for _ in range(n_boot):
-        w = [rng.multinomial(d.stack.n_cycles, np.full(d.stack.n_cycles, 1.0 / d.stack.n_cycles))
-             for d in gd.derivers]
+    for w in ws:
         q, qd, qdd, load, seg = gd.arrays(weights=w)
         if offsets is not None:
             q = q + offsets[seg]
@@ -187,10 +344,11 @@ def _bootstrap(gd: GroupData, sol, sol_band, offsets, n_boot, seed, fixed_J):
             b = BreakpointProblem(q, qd, qdd, load, fixed_J=fixed_J, noise=noise).search(
                 window=(sol.s1, sol.s2, hw), refine=3)
         except ValueError:
+            out.append(None)
             continue
         b = shift(b, sol, sol_band)
         out.append([b.as_dict()[k] for k in PARAMETER_NAMES])
-    return np.array(out)
+    return out
 
 
 def _align_offsets(q, qd, qdd, load, seg, n_seg, fixed_J):
@@ -247,10 +405,18 @@ class FitReport:
         }
 
 
-def fit_recording(rec, *, n_boot=100, seed=0, fixed_J=None, warnings=()) -> FitReport:
+def fit_recording(rec, *, n_boot=100, seed=0, fixed_J=None, warnings=(), workers=None) -> FitReport:
     """Table 1 for a recording: a fit per excitation frequency, one for all
-    sine data together and the average of the per-frequency rows."""
-    segments = classify_segments(rec)
+    sine data together and the average of the per-frequency rows.
+
+    ``workers``: processes for the bootstrap (None: :func:`default_workers`);
+    the result does not depend on it."""
+    # The hinge channels (latency undone, tip to hinge) are computed once and
+    # shared by the classification and every group.
+    ch, rotational = _hinge_channels(rec)
+    n_workers = default_workers() if workers is None else max(1, int(workers))
+    segments = classify_segments(rec, ch.get("moment"), workers=n_workers,
+                                 min_parallel=PARALLEL_MIN_SAMPLES)
     fs = rec.sample_rate_hz
     short = [s for s in segments if s.kind == "sine" and s.n_samples * s.frequency_hz / fs < 2.0]
     # Cycle-averaged states need a few samples per cycle; near the Nyquist
@@ -266,17 +432,40 @@ def fit_recording(rec, *, n_boot=100, seed=0, fixed_J=None, warnings=()) -> FitR
     if not groups:
         raise RecordingError(rec.source, "holds no sine segment of at least two whole cycles "
                              "to fit Eq. 3 to (too short, or no sine excitation found)")
-    _, rotational = _hinge_channels(rec)
-    gds = [prepare(rec, g) for g in groups]
-    rows = []
-    for i, (g, gd) in enumerate(zip(groups, gds)):
-        label = f"{np.mean([s.frequency_hz for s in g]):.4g} Hz"
-        rows.append(fit_group(gd, rec.source, label=label, n_boot=n_boot, seed=seed + i,
-                              fixed_J=fixed_J))
+    gds = _prepare_groups(rec, groups, ch, n_workers)
+    labels = [f"{np.mean([s.frequency_hz for s in g]):.4g} Hz" for g in groups]
     pooled = GroupData(derivers=[d for gd in gds for d in gd.derivers],
                        masks=[m for gd in gds for m in gd.masks], absolute=gds[0].absolute)
-    all_row = fit_group(pooled, rec.source, label="all sine", n_boot=n_boot, seed=seed + 99,
-                        fixed_J=fixed_J)
+    all_gds = gds + [pooled]
+    labels.append("all sine")
+    seeds = [seed + i for i in range(len(gds))] + [seed + 99]
+    if n_boot > 0:
+        # Per-cycle states, once, before any worker forks (each replicate is
+        # then a weighted sum of them).
+        for gd in gds:
+            for d in gd.derivers:
+                d.cycle_states()
+    if n_workers > 1:
+        # One pool for every group's point estimate, then every replicate.
+        shared = [(gd, fixed_J, gd.noise()) for gd in all_gds]
+        with _forked_pool(n_workers, shared) as pool:
+            # The pooled group is the slowest: first, so the rest fill in.
+            order = [len(all_gds) - 1] + list(range(len(all_gds) - 1))
+            futs = {j: pool.submit(_point_task, (j, rec.source, labels[j])) for j in order}
+            points = []
+            for j in range(len(all_gds)):
+                pt = futs[j].result()
+                if isinstance(pt, tuple):
+                    raise RecordingError(pt[1], pt[2])
+                points.append(pt)
+            boots = _bootstraps([(gd, pt, n_boot, sd, fixed_J)
+                                 for gd, pt, sd in zip(all_gds, points, seeds)], pool=pool)
+    else:
+        points = [_point(gd, rec.source, lab, fixed_J) for gd, lab in zip(all_gds, labels)]
+        boots = _bootstraps([(gd, pt, n_boot, sd, fixed_J) for gd, pt, sd in zip(all_gds, points, seeds)],
+                            workers=1)
+    rows = [_row(gd, pt, bt, lab) for gd, pt, bt, lab in zip(all_gds, points, boots, labels)]
+    all_row = rows.pop()
     avg = {k: float(np.mean([r.params[k] for r in rows])) for k in PARAMETER_NAMES}
     avg_se = {k: float(np.sqrt(np.sum([r.stderr.get(k, np.nan) ** 2 for r in rows])) / len(rows))
               for k in PARAMETER_NAMES}
