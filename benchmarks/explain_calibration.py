@@ -118,6 +118,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 import argparse  # noqa: E402
+import functools  # noqa: E402
 import csv  # noqa: E402
 import multiprocessing as mp  # noqa: E402
 import sys  # noqa: E402
@@ -772,6 +773,9 @@ def main(argv=None):
     ap.add_argument("--null-share", type=float, default=None,
                     help="share of nulls (default: own 1/3, form 0.625)")
     ap.add_argument("--workers", "--jobs", dest="workers", type=int, default=2)
+    ap.add_argument("--scheduler", metavar="local|tcp://HOST:PORT", default=None,
+                    help="run through identify.batch's Dask machinery: a local cluster of "
+                         "--workers workers, or a running scheduler (default: a fork pool)")
     ap.add_argument("--seed", type=int, default=2024)
     ap.add_argument("--only", choices=("null", "effect"), default=None,
                     help="run only the nulls or only the effect recordings of the plan (runs in parts)")
@@ -839,7 +843,18 @@ def main(argv=None):
                   file=sys.stderr, flush=True)
             write_csv(sorted(rows, key=lambda r: r["i"]), out_path)
 
-    if args.workers > 1:
+    if args.scheduler:
+        # The same submission, retries and KilledWorker handling as identify
+        # batch (identify.batch.engine), so the calibration runs on any Dask
+        # cluster; a task that never came back is a failure row like any other.
+        from identify.batch.engine import cluster_client, completed
+        with cluster_client(None if args.scheduler == "local" else args.scheduler,
+                            args.workers) as client:
+            for k, (spec, res, err) in enumerate(
+                    completed(client, functools.partial(run_one, cache=cache, trends=trends),
+                              specs, retries=0), 1):
+                finish(k, *(res if err is None else (spec, err)))
+    elif args.workers > 1:
         with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("fork")) as pool:
             futs = [pool.submit(run_one, s, cache, trends) for s in specs]
             for k, fu in enumerate(as_completed(futs), 1):
