@@ -136,42 +136,67 @@ def nodes_on(sub_coords: np.ndarray, node_ids: np.ndarray, seg, tol=None) -> np.
 
 def build_plate(spec: PlateSpec, name="plate", first_node_id=1) -> Substructure:
     """Assemble the plate's sparse K and M with pyfe3d, keep w, θx, θy, clamp edges."""
-    import pyfe3d
-    from pyfe3d import DOF, INT
-    from pyfe3d.shellprop_utils import isotropic_plate
-
     for key in ("thickness", "E", "rho"):
         if not getattr(spec, key) > 0:
             raise ModelError(name, f"plate {key} must be > 0, got {getattr(spec, key)!r}")
     if not -1 < spec.nu < 0.5:
         raise ModelError(name, f"plate nu must be in (-1, 0.5), got {spec.nu!r}")
     xy, elems = mesh_outline(spec, name)
+    return assemble_mesh(xy, elems, spec, name, first_node_id)
+
+
+def assemble_mesh(xy, elems, spec: PlateSpec, name="plate", first_node_id=1,
+                  tria_element="tria") -> Substructure:
+    """K, M of a given mesh: ``xy`` (m, 2) and 0-based connectivity, each
+    element 4 nodes (``spec.element``'s quad, or "quad" for a triangle
+    spec) or 3 nodes (``tria_element``), so one mesh may mix them."""
+    import pyfe3d
+    from pyfe3d import DOF, INT
+    from pyfe3d.shellprop_utils import isotropic_plate
+
+    xy = np.asarray(xy, dtype=float)
     nn = len(xy)
     x3 = np.zeros(3 * nn)
     x3[0::3], x3[1::3] = xy[:, 0], xy[:, 1]
     prop = isotropic_plate(thickness=spec.thickness, E=spec.E, nu=spec.nu, rho=spec.rho)
-    cls = ELEMENTS[spec.element]
-    data = getattr(pyfe3d, cls + "Data")()
-    probe = getattr(pyfe3d, cls + "Probe")()
-    Elem = getattr(pyfe3d, cls)
-    ne = len(elems)
-    Kr = np.zeros(data.KC0_SPARSE_SIZE * ne, dtype=INT)
-    Kc = np.zeros_like(Kr)
-    Kv = np.zeros(data.KC0_SPARSE_SIZE * ne)
-    Mr = np.zeros(data.M_SPARSE_SIZE * ne, dtype=INT)
-    Mc = np.zeros_like(Mr)
-    Mv = np.zeros(data.M_SPARSE_SIZE * ne)
-    for k, en in enumerate(elems):
-        el = Elem(probe)
-        for j, n in enumerate(en, start=1):
-            setattr(el, f"n{j}", int(n))
-            setattr(el, f"c{j}", DOF * int(n))
-        el.init_k_KC0 = k * data.KC0_SPARSE_SIZE
-        el.init_k_M = k * data.M_SPARSE_SIZE
-        el.update_rotation_matrix(x3)
-        el.update_probe_xe(x3)
-        el.update_KC0(Kr, Kc, Kv, prop)
-        el.update_M(Mr, Mc, Mv, prop)
+    quad = spec.element if spec.element.startswith("quad") else "quad"
+    tria = spec.element if not spec.element.startswith("quad") else tria_element
+    kinds = {4: ELEMENTS[quad], 3: ELEMENTS[tria]}
+    groups = {}
+    for en in elems:
+        if len(en) not in kinds:
+            raise ModelError(name, f"element {list(en)!r} has {len(en)} nodes; expected 3 or 4")
+        groups.setdefault(len(en), []).append(en)
+    parts = []
+    for size, group in groups.items():
+        cls = kinds[size]
+        data = getattr(pyfe3d, cls + "Data")()
+        probe = getattr(pyfe3d, cls + "Probe")()
+        Elem = getattr(pyfe3d, cls)
+        ne = len(group)
+        Kr = np.zeros(data.KC0_SPARSE_SIZE * ne, dtype=INT)
+        Kc = np.zeros_like(Kr)
+        Kv = np.zeros(data.KC0_SPARSE_SIZE * ne)
+        Mr = np.zeros(data.M_SPARSE_SIZE * ne, dtype=INT)
+        Mc = np.zeros_like(Mr)
+        Mv = np.zeros(data.M_SPARSE_SIZE * ne)
+        for k, en in enumerate(group):
+            el = Elem(probe)
+            for j, n in enumerate(en, start=1):
+                setattr(el, f"n{j}", int(n))
+                setattr(el, f"c{j}", DOF * int(n))
+            el.init_k_KC0 = k * data.KC0_SPARSE_SIZE
+            el.init_k_M = k * data.M_SPARSE_SIZE
+            el.update_rotation_matrix(x3)
+            el.update_probe_xe(x3)
+            el.update_KC0(Kr, Kc, Kv, prop)
+            el.update_M(Mr, Mc, Mv, prop)
+        parts.append((Kr, Kc, Kv, Mr, Mc, Mv))
+    if len(parts) == 1:
+        Kr, Kc, Kv, Mr, Mc, Mv = parts[0]
+    else:
+        Kr, Kc, Kv, Mr, Mc, Mv = (np.concatenate([p[i] for p in parts]) for i in range(6))
+    del parts
     N = DOF * nn
     bend = np.concatenate([DOF * np.arange(nn) + (c - 1) for c in KEPT])
     bend.sort()
