@@ -217,7 +217,7 @@ def assemble_mesh(xy, elems, spec: PlateSpec, name="plate", first_node_id=1,
     node_ids = np.arange(first_node_id, first_node_id + nn)
     dof_map = np.column_stack([node_ids[bend // DOF], bend % DOF + 1])
     sub = Substructure(name, K, M, dof_map, node_ids,
-                       np.column_stack([xy, np.zeros(nn)]), [tuple(node_ids[e]) for e in elems], NOTE)
+                       np.column_stack([xy, np.zeros(nn)]), [tuple(node_ids[np.asarray(e)]) for e in elems], NOTE)
     fixed_nodes = set()
     for seg in spec.clamp:
         if np.asarray(seg, dtype=float).shape != (2, 2):
