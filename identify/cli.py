@@ -201,6 +201,10 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=c.HELP)
         c.add_arguments(p)
         p.set_defaults(func=c.run)
+    from .fin import verify_cli
+    p = sub.add_parser("verify", help=verify_cli.HELP)
+    verify_cli.add_arguments(p)
+    p.set_defaults(func=verify_cli.run)
     return ap
 
 

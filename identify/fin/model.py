@@ -87,14 +87,8 @@ def build_model(modes_a: int = 1, modes_b: int = 6, fixed: bool = True,
 
     tx_a = [idx("A", n, TX) for n in m.hinge_a]
     tx_b = [idx("B", n, TX) for n in m.hinge_b]
-    keep = [i for i in range(c.size) if i not in set(tx_b)]
-    nr = len(keep) + 1
-    P = np.zeros((c.size, nr))
-    P[keep, np.arange(len(keep))] = 1.0
-    col = {k: j for j, k in enumerate(keep)}
-    for ia, ib in zip(tx_a, tx_b):                # θx_B = θx_A + φ
-        P[ib, col[ia]] = 1.0
-        P[ib, nr - 1] = 1.0
+    P, keep = hinge_transform(c.size, tx_a, tx_b)
+    nr = P.shape[1]
     M = P.T @ c.Mc @ P
     Ks = P.T @ c.Kc @ P
     M, Ks = 0.5 * (M + M.T), 0.5 * (Ks + Ks.T)
@@ -112,6 +106,49 @@ def build_model(modes_a: int = 1, modes_b: int = 6, fixed: bool = True,
     C = (2 * zeta / w_ref) * Ks
     labels = [c.labels[k] for k in keep] + [("hinge", "phi", 0)]
     return FinModel(M, Ks, C, e, b_tip, T, labels, fixed, modes_a, modes_b, c, g, zeta)
+
+
+def hinge_transform(n: int, tx_a, tx_b):
+    """q = P r: B's hinge-line θx replaced by θx_A + φ, φ the last of r."""
+    drop = set(tx_b)
+    keep = [i for i in range(n) if i not in drop]
+    nr = len(keep) + 1
+    P = np.zeros((n, nr))
+    P[keep, np.arange(len(keep))] = 1.0
+    col = {k: j for j, k in enumerate(keep)}
+    for ia, ib in zip(tx_a, tx_b):
+        P[ib, col[ia]] = 1.0
+        P[ib, nr - 1] = 1.0
+    return P, keep
+
+
+def full_modes(model: FinModel, k_hinge: float, n: int):
+    """The unreduced FE model with the same hinge (one rotation φ on the
+    hinge line, spring k_hinge): frequencies [Hz] and w-DOF shapes, with
+    the matching w rows of the reduced model's recovery, for the MAC."""
+    from ..structure.coupling import full_model, physical_numbering
+    asm = model.coupled.assembly
+    K, M, g, offs = full_model(asm)
+    parts = asm.parts
+    gb = lambda name, node, comp: int(g[offs[name] + parts[name].sub.resolve([int(node), comp])])
+    fin = build_fin(model.geometry)
+    tx_a = [gb("A", nd, TX) for nd in fin.hinge_a]
+    tx_b = [gb("B", nd, TX) for nd in fin.hinge_b]
+    P, _ = hinge_transform(K.shape[0], tx_a, tx_b)
+    Kf = P.T @ (K @ P)
+    Mf = P.T @ (M @ P)
+    Kf[-1, -1] += k_hinge
+    w2, V = la.eigh(0.5 * (Kf + Kf.T), 0.5 * (Mf + Mf.T))
+    f = np.sqrt(np.maximum(w2, 0)) / (2 * np.pi)
+    U = P @ V
+    if not model.fixed:
+        f, U = f[3:], U[:, 3:]
+    wrows = []
+    for name, p in parts.items():
+        sub = p.sub
+        wrows += [int(g[offs[name] + r]) for r in np.flatnonzero(sub.dof_map[:, 1] == W)]
+    wrows = sorted(set(wrows))
+    return f[:n], U[wrows, :n], wrows
 
 
 def hinge_force(p: HingeParams, phi, dphi):

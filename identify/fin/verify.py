@@ -1,0 +1,164 @@
+"""The verification runs of section IV on the reduced fin: the linear
+tables (Tables 3–4) with the MAC against the unreduced FE model, random
+excitation at several levels (Fig. 17), stepped-sine sweeps up and down
+(Fig. 2) and the 40 Hz tip sine against a "recorded" response (Fig. 18).
+Every run returns a JSON-ready dict; figures are written by verify_plots.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import signal
+
+from ..hinge import HingeParams
+from ..structure.mac import mac
+from .model import FinModel, full_modes
+from .newmark import simulate
+
+#: the paper's Table 3 (free–free, Hz): K1, K2, K3 synthesis and the measured (mode 1 not measured)
+PAPER_TABLE3 = {"K1": [329.5, 1283.0, 1457.3, 2788.3, 3415.7, 3735.5],
+                "K2": [106.2, 1255.7, 1435.1, 2785.6, 3414.2, 3721.9],
+                "K3": [300.7, 1279.5, 1453.8, 2787.9, 3415.5, 3733.7],
+                "measured": [None, 1265.0, 1545.0, 2625.0, 3273.0, 3753.0]}
+#: Table 4 (A clamped): first frequency per linear case, and the measured against input level [rad/s²]
+PAPER_TABLE4 = {"K1": 154.8, "K2": 61.4, "K3": 146.4,
+                "measured": [[3.1, 145.0], [50.7, 70.1], [266.0, 91.4]]}
+
+
+def linear_cases(fixed: FinModel, free: FinModel, hinge: HingeParams, n_modes=6) -> dict:
+    """Frequencies of the linear cases beside the paper's, with the MAC of
+    the reduced model against the full FE model for every case."""
+    out = {"fixed": {}, "free": {}}
+    for tag, model, paper in (("fixed", fixed, None), ("free", free, PAPER_TABLE3)):
+        for k in ("K1", "K2", "K3"):
+            kh = getattr(hinge, k)
+            nm = 1 if tag == "fixed" else n_modes
+            fr, V = model.frequencies_hz(kh, n_modes, shapes=True)
+            ff, U, rows = full_modes(model, kh, n_modes)
+            M = mac(model.T[rows] @ V, U)
+            d = {"stiffness": kh, "reduced_hz": fr.tolist(), "full_hz": ff.tolist(),
+                 "reduction_error_percent": (100 * (fr / ff - 1)).tolist(), "mac": M.tolist(),
+                 "mac_diagonal_ok": bool(np.all(np.diag(M) >= 0.9)),
+                 "mac_offdiagonal_max": float((M - np.diag(np.diag(M))).max()),
+                 "modes_failing_diagonal": [int(i) + 1 for i in np.flatnonzero(np.diag(M) < 0.9)]}
+            if tag == "fixed":
+                d["paper_hz"] = PAPER_TABLE4[k]
+                d["error_vs_paper_percent"] = 100 * (fr[0] / PAPER_TABLE4[k] - 1)
+            else:
+                d["paper_hz"] = paper[k]
+                d["error_vs_paper_percent"] = (100 * (fr[:6] / np.array(paper[k]) - 1)).tolist()
+                d["measured_hz"] = paper["measured"]
+            d["n_compared"] = nm
+            out[tag][k] = d
+    return out
+
+
+def band_random(fs, n, f_lo, f_hi, rms, seed):
+    """Gaussian noise band-limited to [f_lo, f_hi] by zeroing its spectrum, scaled to ``rms``."""
+    rng = np.random.default_rng(seed)
+    X = np.fft.rfft(rng.standard_normal(n))
+    f = np.fft.rfftfreq(n, 1 / fs)
+    X[(f < f_lo) | (f > f_hi)] = 0
+    x = np.fft.irfft(X, n)
+    return x * rms / x.std()
+
+
+def _interp_force(t, x):
+    def force(tt):
+        return np.interp(tt, t, x)
+    return force
+
+
+def random_levels(model: FinModel, hinge: HingeParams, levels, duration=8.0, h=1e-4, band=(10.0, 400.0),
+                  seed=1, nperseg=4096) -> dict:
+    """Tip-force random excitation per RMS level [N]: first natural
+    frequency from the H1 peak of tip accelerance (±half a frequency bin
+    plus the parabolic-fit spread as the uncertainty)."""
+    fs = 1 / h
+    n = int(round(duration * fs))
+    rows = []
+    for i, lev in enumerate(levels):
+        t = h * np.arange(n + 1)
+        x = band_random(fs, n + 1, *band, lev, seed + i)
+        r = simulate(model, hinge, _interp_force(t, x), h, n)
+        y = r.ydd[:, 0]
+        skip = int(0.5 * fs)
+        f, Pxy = signal.csd(x[skip:], y[skip:], fs=fs, nperseg=nperseg)
+        _, Pxx = signal.welch(x[skip:], fs=fs, nperseg=nperseg)
+        _, Pyy = signal.welch(y[skip:], fs=fs, nperseg=nperseg)
+        H1 = Pxy / Pxx
+        coh = np.abs(Pxy) ** 2 / (Pxx * Pyy)
+        sel = (f >= 20.0) & (f <= band[1])
+        fi, Hi = f[sel], np.abs(H1[sel])
+        k = int(np.argmax(Hi))
+        df = f[1] - f[0]
+        if 0 < k < len(Hi) - 1:                 # parabola through the peak and its neighbours
+            a, b, c = np.log(Hi[k - 1:k + 2])
+            dk = 0.5 * (a - c) / (a - 2 * b + c)
+        else:
+            dk = 0.0
+        fpk = float(fi[k] + dk * df)
+        rows.append({"level_N_rms": float(lev), "first_frequency_hz": fpk, "uncertainty_hz": float(df / 2 + abs(dk) * df),
+                     "coherence_at_peak": float(coh[sel][k]), "events": r.events,
+                     "phi_rms_rad": float(np.std(r.phi[skip:])), "phi_range_rad": [float(r.phi[skip:].min()), float(r.phi[skip:].max())],
+                     "_spectrum": (f, np.abs(H1))})
+    return {"band_hz": list(band), "duration_s": duration, "step_s": h, "levels": rows}
+
+
+def stepped_sweep(model: FinModel, hinge: HingeParams, amplitude, freqs, hold_cycles=40, measure_cycles=10,
+                  steps_per_cycle=100) -> dict:
+    """Stepped sine up then down, the state carried from step to step;
+    tip-w amplitude (first harmonic) per frequency and the jump, if any."""
+    out = {}
+    x = None                      # the down sweep starts where the up sweep ended
+    for direction, fs_ in (("up", freqs), ("down", freqs[::-1])):
+        amp = []
+        for i, f in enumerate(fs_):
+            h = 1.0 / (f * steps_per_cycle)
+            # the very first frequency starts from rest: hold it longer to settle
+            n = (4 if x is None else 1) * hold_cycles * steps_per_cycle
+            w = 2 * np.pi * f
+            r = simulate(model, hinge, lambda t: amplitude * np.sin(w * t), h, n, x0=x)
+            x = r.x                   # each step's sine restarts at phase 0, where the last period ended
+            sel = slice(n - measure_cycles * steps_per_cycle, n)
+            tt, yy = r.t[sel], r.y[sel, 0]
+            amp.append(float(2 * abs(np.mean(yy * np.exp(-1j * w * tt)))))
+        out[direction] = amp if direction == "up" else amp[::-1]
+    up, down = np.array(out["up"]), np.array(out["down"])
+    fr = np.asarray(freqs)
+    # the hysteresis band: where the up and down branches differ by more than 20 %;
+    # the down sweep jumps up at its lower end, the up sweep jumps down past its upper end
+    ratio = np.abs(np.log(up / down))
+    band = np.flatnonzero(ratio > np.log(1.2))
+    d = {"amplitude_N": float(amplitude), "freqs_hz": fr.tolist(), "up_m": up.tolist(), "down_m": down.tolist(),
+         "peak_up_hz": float(fr[np.argmax(up)]), "peak_down_hz": float(fr[np.argmax(down)]),
+         "max_up_down_ratio": float(np.exp(ratio.max())), "jump": bool(band.size > 0)}
+    if band.size:
+        lo, hi = int(band[0]), int(band[-1])
+        d["jump_down_sweep_hz"] = float(fr[lo])
+        d["jump_up_sweep_hz"] = float(fr[min(hi + 1, len(fr) - 1)])
+        d["jump_separation_percent"] = float(100 * (d["jump_up_sweep_hz"] / d["jump_down_sweep_hz"] - 1))
+    else:
+        d["jump_separation_percent"] = 0.0
+    return d
+
+
+def tip_sine(model: FinModel, hinge: HingeParams, recorded_hinge: HingeParams, amplitude=10.0, f=40.0,
+             duration=0.5, h=5e-5, noise=0.02, seed=3) -> dict:
+    """Fig. 18: model response to the 40 Hz tip sine against a "recorded" one
+    — a simulation of the same fin with concealed hinge parameters plus
+    sensor noise (the simulated rig does not run the coupled fin yet)."""
+    w = 2 * np.pi * f
+    n = int(round(duration / h))
+    force = lambda t: amplitude * np.sin(w * t)
+    rec = simulate(model, recorded_hinge, force, h, n)
+    sim = simulate(model, hinge, force, h, n)
+    rng = np.random.default_rng(seed)
+    y_rec = rec.ydd[:, 0] + noise * np.std(rec.ydd[:, 0]) * rng.standard_normal(n + 1)
+    y_sim = sim.ydd[:, 0]
+    sel = rec.t >= duration / 2
+    nrmse = float(np.sqrt(np.mean((y_sim[sel] - y_rec[sel]) ** 2)) / np.ptp(y_rec[sel]))
+    return {"frequency_hz": f, "amplitude_N": amplitude, "nrmse": nrmse, "noise_fraction": noise,
+            "recorded_from": "concealed-parameter simulation of the same reduced fin + 2 % sensor noise",
+            "concealed": recorded_hinge.as_dict(), "events": [int(rec.events), int(sim.events)],
+            "_series": (rec.t, force(rec.t), y_rec, y_sim, sim.phi, rec.phi)}
