@@ -69,11 +69,38 @@ def _interp_force(t, x):
     return force
 
 
+def sdof_fit(f, H_acc, coh, min_coh=0.5):
+    """Natural frequency from a one-mode fit of the receptance H_acc/(−ω²):
+    1/H = k − m ω² + i c ω is linear in k, m, c (least squares), fn = √(k/m)/2π.
+    Fitted once over the band, then over 0.6–1.6 fn; the uncertainty is half
+    the change between the two plus half a frequency bin. A heavily damped
+    hinge moves the H1 peak of accelerance well above fn, so no peak picking."""
+    w = 2 * np.pi * np.asarray(f)
+    ok = (np.asarray(coh) >= min_coh) & (w > 0)
+    Hd = H_acc / (-(w ** 2))
+    df = float(f[1] - f[0])
+
+    def fit(m):
+        if m.sum() < 4:
+            return np.nan
+        Y = 1.0 / Hd[m]
+        A = np.vstack([np.ones(m.sum()), -(w[m] ** 2)]).T
+        kk, mm = np.linalg.lstsq(A, Y.real, rcond=None)[0]
+        return float(np.sqrt(kk / mm) / (2 * np.pi)) if kk > 0 and mm > 0 else np.nan
+
+    f0 = fit(ok)
+    if not np.isfinite(f0):
+        return f0, np.nan
+    f1 = fit(ok & (f >= 0.6 * f0) & (f <= 1.6 * f0))
+    if not np.isfinite(f1):
+        return f0, abs(df)
+    return f1, 0.5 * abs(f1 - f0) + 0.5 * df
+
+
 def random_levels(model: FinModel, hinge: HingeParams, levels, duration=8.0, h=1e-4, band=(10.0, 400.0),
                   seed=1, nperseg=4096) -> dict:
-    """Tip-force random excitation per RMS level [N]: first natural
-    frequency from the H1 peak of tip accelerance (±half a frequency bin
-    plus the parabolic-fit spread as the uncertainty)."""
+    """Tip-force random excitation per RMS level [N]: H1 of tip accelerance
+    and the first natural frequency from a one-mode fit of it (sdof_fit)."""
     fs = 1 / h
     n = int(round(duration * fs))
     rows = []
@@ -91,16 +118,12 @@ def random_levels(model: FinModel, hinge: HingeParams, levels, duration=8.0, h=1
         sel = (f >= 20.0) & (f <= band[1])
         fi, Hi = f[sel], np.abs(H1[sel])
         k = int(np.argmax(Hi))
-        df = f[1] - f[0]
-        if 0 < k < len(Hi) - 1:                 # parabola through the peak and its neighbours
-            a, b, c = np.log(Hi[k - 1:k + 2])
-            dk = 0.5 * (a - c) / (a - 2 * b + c)
-        else:
-            dk = 0.0
-        fpk = float(fi[k] + dk * df)
-        rows.append({"level_N_rms": float(lev), "first_frequency_hz": fpk, "uncertainty_hz": float(df / 2 + abs(dk) * df),
-                     "coherence_at_peak": float(coh[sel][k]), "events": r.events,
-                     "phi_rms_rad": float(np.std(r.phi[skip:])), "phi_range_rad": [float(r.phi[skip:].min()), float(r.phi[skip:].max())],
+        fn, un = sdof_fit(f[sel], H1[sel], coh[sel])
+        rows.append({"level_N_rms": float(lev), "first_frequency_hz": fn, "uncertainty_hz": un,
+                     "outside_band": bool(not np.isfinite(fn) or fn > band[1]),
+                     "h1_peak_hz": float(fi[k]), "coherence_at_peak": float(coh[sel][k]), "events": int(r.events),
+                     "phi_rms_rad": float(np.std(r.phi[skip:])),
+                     "phi_range_rad": [float(r.phi[skip:].min()), float(r.phi[skip:].max())],
                      "_spectrum": (f, np.abs(H1))})
     return {"band_hz": list(band), "duration_s": duration, "step_s": h, "levels": rows}
 

@@ -123,8 +123,8 @@ def run(args) -> int:
             lines += ["", "Random 10–400 Hz at the tip, first frequency (H1 peak) against level:",
                       "  level N rms | identified hinge Hz | Fc = 0 Hz"]
             for a, b in zip(rep["random"]["levels"], rep["random_no_friction"]["levels"]):
-                lines.append(f"  {a['level_N_rms']:11.3g} | {a['first_frequency_hz']:8.1f} ± {a['uncertainty_hz']:.1f}"
-                             f"      | {b['first_frequency_hz']:7.1f} ± {b['uncertainty_hz']:.1f}")
+                fa = "stuck (> band)" if a["outside_band"] else f"{a['first_frequency_hz']:8.1f} ± {a['uncertainty_hz']:.1f}"
+                lines.append(f"  {a['level_N_rms']:11.3g} | {fa:>19s} | {b['first_frequency_hz']:7.1f} ± {b['uncertainty_hz']:.1f}")
         if "sweep" in only:
             fr = np.geomspace(40.0, 200.0, 24 if q else 40)
             hold = 20 if q else 40

@@ -47,9 +47,10 @@ def level_dependence(random: dict, linear: dict, path: Path, extra: dict | None 
     for series, lab, mk in ((random, "identified hinge (friction)", "o-"), (extra, "same hinge, Fc = 0", "s--")):
         if not series:
             continue
-        L = [r["level_N_rms"] for r in series["levels"]]
-        F = [r["first_frequency_hz"] for r in series["levels"]]
-        U = [r["uncertainty_hz"] for r in series["levels"]]
+        rows = [r for r in series["levels"] if not r["outside_band"]]
+        L = [r["level_N_rms"] for r in rows]
+        F = [r["first_frequency_hz"] for r in rows]
+        U = [r["uncertainty_hz"] for r in rows]
         ax.errorbar(L, F, yerr=U, fmt=mk, capsize=3, label=lab)
     colors = {"K1": "C3", "K2": "C2", "K3": "C4"}
     for k in ("K1", "K2", "K3"):
@@ -57,7 +58,11 @@ def level_dependence(random: dict, linear: dict, path: Path, extra: dict | None 
         ax.axhline(f, color=colors[k], lw=1, ls=":", label=f"linear {k}: {f:.1f} Hz (paper {PAPER_TABLE4[k]} Hz)")
     ax.set_xscale("log")
     ax.set_xlabel("tip force level, N rms (10–400 Hz random)")
-    ax.set_ylabel("first natural frequency, Hz (H1 peak)")
+    ax.set_ylabel("first natural frequency, Hz (one-mode fit of H1)")
+    stuck = [r["level_N_rms"] for r in random["levels"] if r["outside_band"]]
+    if stuck:
+        ax.text(0.02, 0.97, f"friction holds the hinge (frequency above the band) at {stuck} N",
+                transform=ax.transAxes, va="top", fontsize=8)
     ax.set_title("Fig. 17 analogue: first frequency against input level, A clamped")
     ax.legend(fontsize=8)
     fig.savefig(path, dpi=110)
