@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..hinge import HingeParams
-from .events import STICK, region, solve_step
+from .events import STICK, region, slopes, solve_step
 
 BETA, GAMMA = 0.25, 0.5
 
@@ -82,27 +82,54 @@ def simulate(model, hinge: HingeParams, force, h: float, n_steps: int, load=None
         # consistent initial acceleration: M a0 = load F0 − C v − K u − e ρ0
         rho0 = hinge.P + _elastic_rest(hinge, 0.0, k_ref)
         x[2 * n:] = np.linalg.solve(M, load * F[0] - e * rho0)
-    Y = np.empty((n_steps + 1, R.shape[0]))
-    Ydd = np.empty_like(Y)
-    PH = np.empty(n_steps + 1)
-    DPH = np.empty(n_steps + 1)
-    Y[0], Ydd[0], PH[0], DPH[0] = R @ x[:n], R @ x[2 * n:], x[ip], x[iv]
+    nr = R.shape[0]
+    N3 = 3 * n
+    # every recorded quantity in one matvec per step: R u, R a, φ, φ̇
+    Rb = np.zeros((2 * nr + 2, N3))
+    Rb[:nr, :n], Rb[nr:2 * nr, 2 * n:] = R, R
+    Rb[2 * nr, ip] = Rb[2 * nr + 1, iv] = 1.0
+    out = np.empty((n_steps + 1, 2 * nr + 2))
+    out[0] = Rb @ x
     branch = (region(hinge, x[ip]), 1 if x[iv] >= 0 else -1)
-    Phi, g, w = op.Phi, op.g, op.w
-    wp, wv = w[ip], w[iv]
+    # the force enters as the last column of the step operator
+    Pa = np.hstack([op.Phi, op.g[:, None]])
+    xa = np.append(x, F[1] if n_steps else 0.0)
+    w = op.w
+    wp, wv = float(w[ip]), float(w[iv])
+    ks, ds = slopes(hinge)
+    P0, Fc, s1, s2 = hinge.P, hinge.Fc, hinge.s1, hinge.s2
+    kk = [ks[j] - k_ref for j in range(3)]
     n_events = 0
     for k in range(n_steps):
-        p = Phi @ x + g * F[k + 1]
-        rho, j, s = solve_step(hinge, k_ref, p[ip], p[iv], wp, wv, hint=branch)
+        xa[N3] = F[k + 1]
+        p = Pa @ xa
+        pp, pv = p[ip], p[iv]
+        j, s = branch
+        # fast path: the previous branch, solved in closed form and checked
+        kj = kk[j]
+        if s == STICK:
+            rho = -pv / wv
+            ph = pp + wp * rho
+            ok = abs(rho - (P0 + kj * ph + ds[j])) <= Fc * (1 + 1e-12)
+        else:
+            rho = (P0 + Fc * s + kj * pp + ds[j]) / (1.0 - kj * wp)
+            ph = pp + wp * rho
+            ok = Fc <= 0 or s * (pv + wv * rho) >= 0
+        ok = ok and (ph < s1 if j == 0 else (ph > s2 if j == 2 else s1 <= ph <= s2))
+        if not ok:
+            rho, j, s = solve_step(hinge, k_ref, pp, pv, wp, wv, hint=branch)
         x1 = p + w * rho
-        if locate_events and (j, s) != branch:
-            th = _event_fraction(hinge, branch, (j, s), x[ip], x1[ip], x[iv], x1[iv])
+        if (j, s) != branch and locate_events:
+            x0 = xa[:N3]
+            th = _event_fraction(hinge, branch, (j, s), x0[ip], x1[ip], x0[iv], x1[iv])
             if 1e-9 < th < 1 - 1e-9:
                 n_events += 1
-                x1, (j, s) = _split(hinge, k_ref, M, C, K, e, load, h, th, x, t[k], force, branch, ip, iv)
-        x = x1
+                x1, (j, s) = _split(hinge, k_ref, M, C, K, e, load, h, th, x0.copy(), t[k], force, branch, ip, iv)
+        xa[:N3] = x1
         branch = (j, s)
-        Y[k + 1], Ydd[k + 1], PH[k + 1], DPH[k + 1] = R @ x[:n], R @ x[2 * n:], x[ip], x[iv]
+        out[k + 1] = Rb @ x1
+    x = xa[:N3].copy()
+    Y, Ydd, PH, DPH = out[:, :nr], out[:, nr:2 * nr], out[:, 2 * nr], out[:, 2 * nr + 1]
     return Result(t, PH, DPH, Y, Ydd, n_events, x)
 
 

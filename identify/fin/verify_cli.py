@@ -120,7 +120,7 @@ def run(args) -> int:
             rep["random_no_friction"] = V.random_levels(fixed, hinge.replace(Fc=0.0), levels, duration=dur)
             P.level_dependence(rep["random"], lin, tmp / "level_dependence.png", rep["random_no_friction"])
             rep["figures"].append("level_dependence.png")
-            lines += ["", "Random 10–400 Hz at the tip, first frequency (H1 peak) against level:",
+            lines += ["", "Random 10–400 Hz at the tip, first frequency (one-mode fit of H1) against level:",
                       "  level N rms | identified hinge Hz | Fc = 0 Hz"]
             for a, b in zip(rep["random"]["levels"], rep["random_no_friction"]["levels"]):
                 fa = "stuck (> band)" if a["outside_band"] else f"{a['first_frequency_hz']:8.1f} ± {a['uncertainty_hz']:.1f}"
