@@ -59,21 +59,33 @@ def main():
     t_nm = time.perf_counter() - t0
     print(f"model: {m.n} DOF; Newmark h = {a.h:g} s, {n} steps over {a.seconds:g} s: {t_nm:.2f} s, "
           f"{n / t_nm:,.0f} steps/s, {r.events} located events")
-    # accuracy over the reference piece
+    # accuracy over a piece of the same input where the hinge crosses its break points
+    # most (the hold nearest 100 Hz), both sides started from Newmark's state there
+    hold = a.seconds / 30
+    fr = np.geomspace(20.0, 200.0, 30)
+    i = int(np.argmin(abs(fr - 100.0)))
+    t_start = (i + 0.5) * hold
+    k0 = int(round(t_start / a.h))
+    pre = simulate(m, hp, force, a.h, k0)
+    fpiece = lambda t: force(np.asarray(t) + k0 * a.h)
     nr = int(round(a.ref_seconds / a.h))
     te = a.h * np.arange(nr + 1)
+    piece = simulate(m, hp, fpiece, a.h, nr, x0=pre.x)
+    y0 = pre.x[:2 * m.n]
+    print(f"reference piece: {a.ref_seconds:g} s from t = {k0 * a.h:.2f} s ({fr[i]:.0f} Hz), "
+          f"{piece.events} located events in it")
     t0 = time.perf_counter()
-    tt, Yt, _ = reference(m, hp, force, a.ref_seconds, te, rtol=1e-10, atol=1e-14)
+    tt, Yt, _ = reference(m, hp, fpiece, a.ref_seconds, te, rtol=1e-10, atol=1e-14, y0=y0)
     t_tight = time.perf_counter() - t0
     phi_t = np.interp(te, tt, Yt[m.n - 1])
     scale = np.ptp(phi_t)
-    err_nm = np.max(np.abs(r.phi[:nr + 1] - phi_t)) / scale
+    err_nm = np.max(np.abs(piece.phi - phi_t)) / scale
     print(f"tight reference (LSODA rtol 1e-10) over {a.ref_seconds:g} s: {t_tight:.2f} s; "
           f"Newmark max error in φ {100 * err_nm:.3f} % of its range")
     chosen = None
     for rtol in (1e-4, 1e-5, 1e-6, 1e-7, 1e-8):
         t0 = time.perf_counter()
-        tr, Yr, ne = reference(m, hp, force, a.ref_seconds, te, rtol=rtol, atol=rtol * 1e-4)
+        tr, Yr, ne = reference(m, hp, fpiece, a.ref_seconds, te, rtol=rtol, atol=rtol * 1e-4, y0=y0)
         dt = time.perf_counter() - t0
         err = np.max(np.abs(np.interp(te, tr, Yr[m.n - 1]) - phi_t)) / scale
         print(f"  LSODA rtol {rtol:g}: {dt:.2f} s, error {100 * err:.3f} %, {ne} events")

@@ -15,7 +15,8 @@ from .events import region, slopes
 
 
 def reference(model, hinge: HingeParams, force, t_end: float, t_eval, load=None, method="LSODA",
-              rtol=1e-10, atol=1e-14):
+              rtol=1e-10, atol=1e-14, y0=None):
+    """State [u, v] at ``t_eval`` from rest (or ``y0``) at t = 0 to ``t_end``."""
     if hinge.Fc > 0:
         raise ValueError("the solve_ivp reference covers Fc = 0 only")
     M, e, n = model.M, model.e, model.n
@@ -41,7 +42,7 @@ def reference(model, hinge: HingeParams, force, t_end: float, t_eval, load=None,
         f.terminal = True
         return f
 
-    y = np.zeros(2 * n)
+    y = np.zeros(2 * n) if y0 is None else np.array(y0, float)
     t0, out_t, out_y, n_events = 0.0, [], [], 0
     t_eval = np.asarray(t_eval)
     while t0 < t_end:
