@@ -99,3 +99,30 @@ def test_free_play_steady_state_matches_solve_ivp_with_events(fixed):
     a_nm, a_ref = np.ptp(r.phi[sel]), np.ptp(Y[fixed.n - 1, selr])
     assert a_nm == pytest.approx(a_ref, rel=5e-3)
     assert ne > 10
+
+
+def test_base_acceleration_load_matches_the_full_model_statically(fixed):
+    from identify.structure.coupling import full_model
+    from identify.fin.geometry import build_fin
+    from identify.fin.model import hinge_transform, TX, W
+    k = TABLE1_AVERAGE["K1"]
+    # reduced: static relative deflection of the tip under 1 m/s² of base acceleration
+    u_red = np.linalg.solve(fixed.K(k), fixed.base_load())
+    tip_red = fixed.b_tip @ u_red
+    # full FE model, same hinge: K u = −M ι
+    asm = fixed.coupled.assembly
+    K, M, g, offs = full_model(asm)
+    fin = build_fin()
+    gb = lambda name, nd, c: int(g[offs[name] + asm.parts[name].sub.resolve([int(nd), c])])
+    P, _ = hinge_transform(K.shape[0], [gb("A", n, TX) for n in fin.hinge_a], [gb("B", n, TX) for n in fin.hinge_b])
+    iota = np.zeros(K.shape[0])
+    for name, p in asm.parts.items():
+        iota[g[offs[name] + np.flatnonzero(p.sub.dof_map[:, 1] == W)]] = 1.0
+    Kf = P.T @ (K @ P)
+    Kf[-1, -1] += k
+    u_full = P @ np.linalg.solve(Kf, -(P.T @ (M @ iota)))
+    tip_node = int(fin.tip_b[len(fin.tip_b) // 2])
+    tip_full = u_full[gb("B", tip_node, W)]
+    assert tip_red < 0 and tip_red == pytest.approx(tip_full, rel=0.02)
+    # a tip force gives the same deflection through the same model (reciprocity): b_tip is the tip row of T
+    assert fixed.b_tip @ np.linalg.solve(fixed.K(k), fixed.b_tip) > 0

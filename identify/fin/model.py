@@ -45,6 +45,24 @@ class FinModel:
     def n(self) -> int:
         return self.M.shape[0]
 
+    def base_load(self) -> np.ndarray:
+        """Load vector of a base acceleration along w (A clamped): in
+        coordinates relative to the moving base, M_red r̈ + … = −Tᵀ M ι ẅ_b
+        with ι the rigid w translation of the physical DOF (the consistent
+        projection of the inertia load; the CB basis does not hold ι
+        itself, its constraint modes being built with the root fixed).
+        Use ``load=model.base_load()`` and ``force=ẅ_b(t)``; the tip's
+        absolute acceleration is the relative one plus ẅ_b."""
+        from ..structure.coupling import full_model
+        if not self.fixed:
+            raise ValueError("base excitation needs the clamped fin (fixed=True)")
+        _, Mp, g, offs = full_model(self.coupled.assembly)
+        iota = np.zeros(Mp.shape[0])
+        for name, p in self.coupled.assembly.parts.items():
+            rows = np.flatnonzero(p.sub.dof_map[:, 1] == W)
+            iota[g[offs[name] + rows]] = 1.0
+        return -(self.T.T @ (Mp @ iota))
+
     def K(self, k_hinge: float) -> np.ndarray:
         return self.Ks + k_hinge * np.outer(self.e, self.e)
 
