@@ -91,19 +91,28 @@ def simulate(model, hinge: HingeParams, force, h: float, n_steps: int, load=None
     out = np.empty((n_steps + 1, 2 * nr + 2))
     out[0] = Rb @ x
     branch = (region(hinge, x[ip]), 1 if x[iv] >= 0 else -1)
-    # the force enters as the last column of the step operator
-    Pa = np.hstack([op.Phi, op.g[:, None]])
-    xa = np.append(x, F[1] if n_steps else 0.0)
-    w = op.w
+    Phi, g, w = op.Phi, op.g, op.w
+    # The loop carries the predictor p_k = Φ x_k + g F_{k+1} instead of x_k:
+    # x_{k+1} = p_k + w ρ_{k+1}, so p_{k+1} = Φ p_k + (Φ w) ρ_{k+1} + g F_{k+2} and
+    # the outputs R_b x_{k+1} = R_b p_k + (R_b w) ρ_{k+1}: one matvec per step
+    # on q = [p_k, ρ_{k+1}, F_{k+2}] gives both (the two middle rows are overwritten).
+    no = Rb.shape[0]
+    Q = np.zeros((N3 + 2 + no, N3 + 2))
+    Q[:N3, :N3], Q[:N3, N3], Q[:N3, N3 + 1] = Phi, Phi @ w, g
+    Q[N3 + 2:, :N3], Q[N3 + 2:, N3] = Rb, Rb @ w
+    Fx = np.append(F, 0.0)                       # F_{k+2} past the end is never used
+    cur = np.zeros(N3 + 2 + no)
+    nxt = np.zeros_like(cur)
+    cur[:N3] = Phi @ x + g * Fx[1]
     wp, wv = float(w[ip]), float(w[iv])
     ks, ds = slopes(hinge)
     P0, Fc, s1, s2 = hinge.P, hinge.Fc, hinge.s1, hinge.s2
     kk = [ks[j] - k_ref for j in range(3)]
     n_events = 0
+    x_known = x            # the true state x_k when known directly (start, after a split), else None:
+    rho_prev = 0.0         # then x_k = nxt[:N3] + w ρ_k, nxt still holding p_{k-1} until the next dot
     for k in range(n_steps):
-        xa[N3] = F[k + 1]
-        p = Pa @ xa
-        pp, pv = p[ip], p[iv]
+        pp, pv = cur[ip], cur[iv]
         j, s = branch
         # fast path: the previous branch, solved in closed form and checked
         kj = kk[j]
@@ -118,17 +127,27 @@ def simulate(model, hinge: HingeParams, force, h: float, n_steps: int, load=None
         ok = ok and (ph < s1 if j == 0 else (ph > s2 if j == 2 else s1 <= ph <= s2))
         if not ok:
             rho, j, s = solve_step(hinge, k_ref, pp, pv, wp, wv, hint=branch)
-        x1 = p + w * rho
+        th = -1.0
         if (j, s) != branch and locate_events:
-            x0 = xa[:N3]
-            th = _event_fraction(hinge, branch, (j, s), x0[ip], x1[ip], x0[iv], x1[iv])
-            if 1e-9 < th < 1 - 1e-9:
-                n_events += 1
-                x1, (j, s) = _split(hinge, k_ref, M, C, K, e, load, h, th, x0.copy(), t[k], force, branch, ip, iv)
-        xa[:N3] = x1
+            x_k = x_known if x_known is not None else nxt[:N3] + w * rho_prev
+            x1 = cur[:N3] + w * rho
+            th = _event_fraction(hinge, branch, (j, s), x_k[ip], x1[ip], x_k[iv], x1[iv])
+        if 1e-9 < th < 1 - 1e-9:
+            n_events += 1
+            x1, (j, s) = _split(hinge, k_ref, M, C, K, e, load, h, th, x_k.copy(), t[k], force, branch, ip, iv)
+            nxt[:N3] = Phi @ x1 + g * Fx[k + 2]
+            nxt[N3 + 2:] = Rb @ x1
+            x_known = x1
+        else:
+            cur[N3] = rho
+            cur[N3 + 1] = Fx[k + 2]
+            np.dot(Q, cur[:N3 + 2], out=nxt)
+            x_known = None
+            rho_prev = rho
+        out[k + 1] = nxt[N3 + 2:]
+        cur, nxt = nxt, cur
         branch = (j, s)
-        out[k + 1] = Rb @ x1
-    x = xa[:N3].copy()
+    x = x_known if x_known is not None else nxt[:N3] + w * rho_prev
     Y, Ydd, PH, DPH = out[:, :nr], out[:, nr:2 * nr], out[:, 2 * nr], out[:, 2 * nr + 1]
     return Result(t, PH, DPH, Y, Ydd, n_events, x)
 
