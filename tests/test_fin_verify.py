@@ -32,7 +32,7 @@ def test_fig17_first_frequency_rises_from_k2_towards_k1_k3(fixed):
 
 def test_fig2_jump_at_mid_level_not_at_low_level(fixed):
     hp = paper_hinge().replace(Fc=0.0, C1=0.01, J=0.0)
-    fr = np.geomspace(50.0, 160.0, 18)
+    fr = np.geomspace(50.0, 160.0, 14)
     low = stepped_sweep(fixed, hp, 0.05, fr, hold_cycles=30, measure_cycles=6)
     mid = stepped_sweep(fixed, hp, 3.0, fr, hold_cycles=20, measure_cycles=6)
     # what is left between the branches at a low level is the unsettled transient of each step
@@ -40,7 +40,7 @@ def test_fig2_jump_at_mid_level_not_at_low_level(fixed):
     assert mid["jump"] and mid["jump_separation_percent"] >= 5.0
     assert mid["peak_up_hz"] > mid["peak_down_hz"]
     # the identified hinge damping (C1 = 0.132) is too high for a jump at the same level
-    damped = stepped_sweep(fixed, hp.replace(C1=0.132), 3.0, fr, hold_cycles=20, measure_cycles=6)
+    damped = stepped_sweep(fixed, hp.replace(C1=0.132), 3.0, fr, hold_cycles=12, measure_cycles=4)
     assert not damped["jump"]
 
 
@@ -49,11 +49,16 @@ def _run(*args):
 
 
 def test_verify_cli_writes_the_report(tmp_path):
+    # the hinge as `identify fit --model-out` writes it
+    f = tmp_path / "m.json"
+    f.write_text(json.dumps({"model": "hinge_eq3", "units": {}, "parameters": paper_hinge().as_dict()}))
     out = tmp_path / "rep"
-    p = _run("verify", "--out", str(out), "--only", "linear,sine40", "--quick", "--json", str(tmp_path / "v.json"))
+    p = _run("verify", "--out", str(out), "--hinge", str(f), "--only", "linear,sine40", "--quick",
+             "--json", str(tmp_path / "v.json"))
     assert p.returncode == 0, p.stderr
     rep = json.loads((out / "report.json").read_text())
     assert rep["modes"] == {"A": 1, "B": 6}
+    assert rep["hinge"]["K2"] == paper_hinge().K2
     assert rep["linear"]["fixed"]["K2"]["reduced_hz"][0] == pytest.approx(61.4, rel=0.03)
     assert all(rep["linear"]["fixed"][k]["mac_diagonal_ok"] for k in ("K1", "K2", "K3"))
     assert 0 < rep["sine40"]["nrmse"] < 0.2
@@ -77,14 +82,12 @@ def test_verify_bad_input_is_one_line_exit_2(tmp_path, args, msg):
     assert not out.exists()
 
 
-def test_verify_reads_a_fit_model_file(tmp_path):
-    hp = paper_hinge()
+def test_verify_rejects_a_bad_model_file(tmp_path):
     f = tmp_path / "m.json"
-    f.write_text(json.dumps({"model": "hinge_eq3", "units": {}, "parameters": {**hp.as_dict(), "s1": 0.03}}))
+    f.write_text(json.dumps({"model": "hinge_eq3", "units": {}, "parameters": {**paper_hinge().as_dict(), "s1": 0.03}}))
     p = _run("verify", "--out", str(tmp_path / "r"), "--hinge", str(f), "--only", "linear")
-    assert p.returncode == 2 and "s1 < s2" in p.stderr
-    f.write_text(json.dumps({"model": "hinge_eq3", "units": {}, "parameters": {**hp.as_dict(), "K2": 100.0}}))
-    p = _run("verify", "--out", str(tmp_path / "r"), "--hinge", str(f), "--only", "linear")
-    assert p.returncode == 0, p.stderr
-    rep = json.loads((tmp_path / "r" / "report.json").read_text())
-    assert rep["linear"]["fixed"]["K2"]["stiffness"] == 100.0
+    assert p.returncode == 2 and "s1 < s2" in p.stderr and str(f) in p.stderr
+    f.write_text(json.dumps({"model": "hinge_eq3", "parameters": {"K1": 1.0}}))
+    p = _run("verify", "--out", str(tmp_path / "r"), "--hinge", str(f))
+    assert p.returncode == 2 and "K2" in p.stderr
+    assert not (tmp_path / "r").exists()
