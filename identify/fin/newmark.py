@@ -170,14 +170,27 @@ def _event_fraction(p, old, new, phi0, phi1, v0, v1):
     return min(cands) if cands else -1.0
 
 
+def _direct(M, C, K, e, load, hh, x, Fend):
+    """One Newmark step of length hh without building its operator: the
+    predicted end state p and its response w to the hinge residual ρ."""
+    n = M.shape[0]
+    u, v, a = x[:n], x[n:2 * n], x[2 * n:]
+    up = u + hh * v + hh * hh * (0.5 - BETA) * a
+    vp = v + hh * (1 - GAMMA) * a
+    S = M + GAMMA * hh * C + BETA * hh * hh * K
+    sol = np.linalg.solve(S, np.column_stack([load * Fend - C @ vp - K @ up, -e]))
+    a0, z = sol[:, 0], sol[:, 1]
+    p = np.concatenate([up + BETA * hh * hh * a0, vp + GAMMA * hh * a0, a0])
+    w = np.concatenate([BETA * hh * hh * z, GAMMA * hh * z, z])
+    return p, w
+
+
 def _split(hinge, k_ref, M, C, K, e, load, h, th, x, t0, force, branch, ip, iv):
     """The step split at the event: old branch up to it, then the new one."""
-    o1 = operator(M, C, K, e, load, th * h)
-    p = o1.Phi @ x + o1.g * float(np.asarray(force(t0 + th * h)))
-    rho, _, _ = solve_step(hinge, k_ref, p[ip], p[iv], o1.w[ip], o1.w[iv], only=branch)
-    xm = p + o1.w * rho
-    o2 = operator(M, C, K, e, load, (1 - th) * h)
-    p = o2.Phi @ xm + o2.g * float(np.asarray(force(t0 + h)))
+    p, w = _direct(M, C, K, e, load, th * h, x, float(np.asarray(force(t0 + th * h))))
+    rho, _, _ = solve_step(hinge, k_ref, p[ip], p[iv], w[ip], w[iv], only=branch)
+    xm = p + w * rho
+    p, w = _direct(M, C, K, e, load, (1 - th) * h, xm, float(np.asarray(force(t0 + h))))
     # at a velocity zero the new state starts from φ̇ ≈ 0: let the branch be chosen afresh
-    rho, j, s = solve_step(hinge, k_ref, p[ip], p[iv], o2.w[ip], o2.w[iv], hint=None)
-    return p + o2.w * rho, (j, s)
+    rho, j, s = solve_step(hinge, k_ref, p[ip], p[iv], w[ip], w[iv], hint=None)
+    return p + w * rho, (j, s)
