@@ -92,25 +92,40 @@ def simulate(model, hinge: HingeParams, force, h: float, n_steps: int, load=None
     out[0] = Rb @ x
     branch = (region(hinge, x[ip]), 1 if x[iv] >= 0 else -1)
     Phi, g, w = op.Phi, op.g, op.w
-    # The loop carries the predictor p_k = Φ x_k + g F_{k+1} instead of x_k:
-    # x_{k+1} = p_k + w ρ_{k+1}, so p_{k+1} = Φ p_k + (Φ w) ρ_{k+1} + g F_{k+2} and
-    # the outputs R_b x_{k+1} = R_b p_k + (R_b w) ρ_{k+1}: one matvec per step
-    # on q = [p_k, ρ_{k+1}, F_{k+2}] gives both (the two middle rows are overwritten).
+    N2 = 2 * n
+    # Newmark's a_k satisfies the equilibrium at step k, so it is a function of
+    # (u_k, v_k, F_k, ρ_k): a_k = Au u + Av v + aF F_k + aρ ρ_k. The loop carries
+    # the predictor of [u, v] only, p_k = Φs s_k + φF F_k + φρ ρ_k + gs F_{k+1},
+    # s_{k+1} = p_k + ws ρ_{k+1}; one matvec on q = [p_k, ρ_{k+1}, F_{k+1}, F_{k+2}]
+    # gives p_{k+1} and every recorded output at k+1.
+    Minv = np.linalg.inv(M)
+    Aa = np.hstack([-Minv @ K, -Minv @ C])                 # a from [u, v]
+    aF, arho = Minv @ load, -Minv @ e
+    Phis = Phi[:N2, :N2] + Phi[:N2, N2:] @ Aa
+    phF, phR = Phi[:N2, N2:] @ aF, Phi[:N2, N2:] @ arho
+    gs, ws = g[:N2], w[:N2]
+    RbU, RbA = Rb[:, :N2], Rb[:, N2:]                      # outputs of [u, v] and of a
+    Ro = RbU + RbA @ Aa                                    # outputs from s_{k+1} ...
     no = Rb.shape[0]
-    Q = np.zeros((N3 + 2 + no, N3 + 2))
-    Q[:N3, :N3], Q[:N3, N3], Q[:N3, N3 + 1] = Phi, Phi @ w, g
-    Q[N3 + 2:, :N3], Q[N3 + 2:, N3] = Rb, Rb @ w
-    Fx = np.append(F, 0.0)                       # F_{k+2} past the end is never used
-    cur = np.zeros(N3 + 2 + no)
+    nq = N2 + 3
+    Q = np.zeros((nq + no, nq))
+    Q[:N2, :N2], Q[:N2, N2], Q[:N2, N2 + 1], Q[:N2, N2 + 2] = Phis, Phis @ ws + phR, phF, gs
+    Q[nq:, :N2], Q[nq:, N2], Q[nq:, N2 + 1] = Ro, Ro @ ws + RbA @ arho, RbA @ aF
+    Fx = np.append(F, 0.0)                                 # F_{k+2} past the end is never used
+    cur = np.zeros(nq + no)
     nxt = np.zeros_like(cur)
-    cur[:N3] = Phi @ x + g * Fx[1]
+    cur[:N2] = Phi[:N2] @ x + gs * Fx[1]
     wp, wv = float(w[ip]), float(w[iv])
     ks, ds = slopes(hinge)
     P0, Fc, s1, s2 = hinge.P, hinge.Fc, hinge.s1, hinge.s2
     kk = [ks[j] - k_ref for j in range(3)]
     n_events = 0
-    x_known = x            # the true state x_k when known directly (start, after a split), else None:
-    rho_prev = 0.0         # then x_k = nxt[:N3] + w ρ_k, nxt still holding p_{k-1} until the next dot
+    x_known = x            # the full state x_k when known directly (start, after a split), else None:
+    rho_prev = 0.0         # then s_k = nxt[:N2] + ws ρ_k, nxt still holding p_{k-1} until the next dot
+
+    def full(sk, Fk, rk):
+        return np.concatenate([sk, Aa @ sk + aF * Fk + arho * rk])
+
     for k in range(n_steps):
         pp, pv = cur[ip], cur[iv]
         j, s = branch
@@ -129,25 +144,26 @@ def simulate(model, hinge: HingeParams, force, h: float, n_steps: int, load=None
             rho, j, s = solve_step(hinge, k_ref, pp, pv, wp, wv, hint=branch)
         th = -1.0
         if (j, s) != branch and locate_events:
-            x_k = x_known if x_known is not None else nxt[:N3] + w * rho_prev
-            x1 = cur[:N3] + w * rho
-            th = _event_fraction(hinge, branch, (j, s), x_k[ip], x1[ip], x_k[iv], x1[iv])
+            x_k = x_known if x_known is not None else full(nxt[:N2] + ws * rho_prev, Fx[k], rho_prev)
+            s1_ = cur[:N2] + ws * rho
+            th = _event_fraction(hinge, branch, (j, s), x_k[ip], s1_[ip], x_k[iv], s1_[iv])
         if 1e-9 < th < 1 - 1e-9:
             n_events += 1
             x1, (j, s) = _split(hinge, k_ref, M, C, K, e, load, h, th, x_k.copy(), t[k], force, branch, ip, iv)
-            nxt[:N3] = Phi @ x1 + g * Fx[k + 2]
-            nxt[N3 + 2:] = Rb @ x1
+            nxt[:N2] = Phi[:N2] @ x1 + gs * Fx[k + 2]
+            nxt[nq:] = Rb @ x1
             x_known = x1
         else:
-            cur[N3] = rho
-            cur[N3 + 1] = Fx[k + 2]
-            np.dot(Q, cur[:N3 + 2], out=nxt)
+            cur[N2] = rho
+            cur[N2 + 1] = Fx[k + 1]
+            cur[N2 + 2] = Fx[k + 2]
+            np.dot(Q, cur[:nq], out=nxt)
             x_known = None
             rho_prev = rho
-        out[k + 1] = nxt[N3 + 2:]
+        out[k + 1] = nxt[nq:]
         cur, nxt = nxt, cur
         branch = (j, s)
-    x = x_known if x_known is not None else nxt[:N3] + w * rho_prev
+    x = x_known if x_known is not None else full(nxt[:N2] + ws * rho_prev, Fx[n_steps], rho_prev)
     Y, Ydd, PH, DPH = out[:, :nr], out[:, nr:2 * nr], out[:, 2 * nr], out[:, 2 * nr + 1]
     return Result(t, PH, DPH, Y, Ydd, n_events, x)
 
