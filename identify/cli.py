@@ -203,6 +203,10 @@ def build_parser() -> argparse.ArgumentParser:
         c.add_arguments(p)
         p.set_defaults(func=c.run)
     _add_campaign_commands(sub)
+    from .fin import verify_cli
+    p = sub.add_parser("verify", help=verify_cli.HELP)
+    verify_cli.add_arguments(p)
+    p.set_defaults(func=verify_cli.run)
     return ap
 
 
