@@ -76,8 +76,7 @@ def make_data(a, path):
 
 def child(part, a, data):
     import numpy as np
-    from identify.modal.rfm import (DirectFRF, MeasuredColumn, MeasuredSet, ModalFRF, eigen,
-                                    natural_frequencies, pick_points, update)
+    from identify.modal.rfm import DirectFRF, MeasuredColumn, MeasuredSet, ModalFRF, update
     m = model(a.nx, a.ny, a.points)
     d = np.load(data)
     meas = MeasuredSet(d["f"], [MeasuredColumn(int(d["ref"]), d["rows"], d["H"])], ["benchmark"])

@@ -12,7 +12,6 @@ iteration once its branch is right). sign(φ̇) is set-valued at φ̇ = 0
 
 from __future__ import annotations
 
-import numpy as np
 
 from ..hinge import HingeParams
 

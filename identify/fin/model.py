@@ -144,7 +144,7 @@ def full_modes(model: FinModel, k_hinge: float, n: int):
     """The unreduced FE model with the same hinge (one rotation φ on the
     hinge line, spring k_hinge): frequencies [Hz] and w-DOF shapes, with
     the matching w rows of the reduced model's recovery, for the MAC."""
-    from ..structure.coupling import full_model, physical_numbering
+    from ..structure.coupling import full_model
     asm = model.coupled.assembly
     K, M, g, offs = full_model(asm)
     parts = asm.parts

@@ -110,7 +110,7 @@ def update_figures(out, folder: Path) -> list[Path]:
                     xy = s.coords[[pos[int(n)] for n in nid], :2]
                     mxy = s.coords[[pos[int(n)] for n in s.dof_map[c.rows, 0]], :2]
                     if vec is not None:
-                        tc = a.tricontourf(xy[:, 0], xy[:, 1], v[w_rows], levels=21, cmap="RdBu_r", vmin=-1, vmax=1)
+                        a.tricontourf(xy[:, 0], xy[:, 1], v[w_rows], levels=21, cmap="RdBu_r", vmin=-1, vmax=1)
                         a.plot(mxy[:, 0], mxy[:, 1], "k.", ms=3)
                     else:
                         a.scatter(mxy[:, 0], mxy[:, 1], c=xm, cmap="RdBu_r", vmin=-1, vmax=1, s=40,
