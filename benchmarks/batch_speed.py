@@ -74,11 +74,23 @@ def main(argv=None):
         print(f"{args.runs} simulated runs, fit with --bootstrap {args.bootstrap}; "
               f"os.cpu_count() = {os.cpu_count()}, load average {os.getloadavg()[0]:.1f}")
 
-        def loop():
-            t0, c0 = time.perf_counter(), time.process_time()
-            for p in paths:
-                fit_recording(load_recording(p), n_boot=args.bootstrap, seed=0)
-            return time.perf_counter() - t0, time.process_time() - c0
+        def loop(workers="1"):
+            # One process, as the baseline says: the fit's own
+            # bootstrap pool (identify.fit.default_workers) would otherwise
+            # put the loop on both cores too, in child processes whose CPU
+            # process_time() does not see.
+            old = os.environ.get("IDENTIFY_WORKERS")
+            os.environ["IDENTIFY_WORKERS"] = workers
+            try:
+                t0, c0 = time.perf_counter(), time.process_time()
+                for p in paths:
+                    fit_recording(load_recording(p), n_boot=args.bootstrap, seed=0)
+                return time.perf_counter() - t0, time.process_time() - c0
+            finally:
+                if old is None:
+                    os.environ.pop("IDENTIFY_WORKERS", None)
+                else:
+                    os.environ["IDENTIFY_WORKERS"] = old
 
         # The loop before and after the batch, averaged: the machine's load
         # drifts while the benchmark runs.
@@ -116,6 +128,10 @@ def main(argv=None):
               f"(x{cpu / (loop_cpu / args.runs):.2f}: what a worker costs beyond the fit itself)")
         print(f"cluster start-up (once per batch): {start_s:.1f} s")
         print(f"ratio batch/loop: {batch_rate / loop_rate:.2f}x (target >= 1.8x on 2 cores)")
+        par_s, _ = loop(str(args.workers))
+        print(f"for reference, the same loop with the fit's own bootstrap on {args.workers} cores: "
+              f"{par_s:.1f} s, {60 * args.runs / par_s:.1f} runs/min (batch/this: "
+              f"{par_s / batch_s:.2f}x)")
         print(f"scheduler overhead per run: {overhead:+.3f} s (target <= 0.2 s)")
     return 0
 
