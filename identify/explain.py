@@ -25,7 +25,6 @@ unresolved, are set aside.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from scipy import optimize
@@ -63,20 +62,8 @@ def model_from_file(path, *, fixed=False) -> Model:
     --json`` (its "final" entry) or by hand:
     {"terms": [...], "parameters": {column: value}, "nonlinear_parameters": {term: value}}
     or {"model": "hinge_eq3", "parameters": {"K1": .., ..., "J": ..}}."""
-    import json
-
-    from .modelfile import check_model
-    try:
-        d = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise RecordingError(path, "model file not found") from None
-    except (OSError, ValueError) as e:
-        raise RecordingError(path, f"not a JSON model file ({e})") from None
-    if isinstance(d, dict) and "final" in d:
-        d = d["final"]
-    if not isinstance(d, dict) or "parameters" not in d:
-        raise RecordingError(path, "model file needs a 'parameters' object")
-    check_model(path, d)
+    from .modelfile import read_model_file
+    d = read_model_file(path)
     p = d["parameters"]
     if d.get("model") == "hinge_eq3" or "terms" not in d:
         need = ("K1", "K2", "K3", "s1", "s2", "C1", "Fc", "P", "J")

@@ -49,3 +49,24 @@ def check_model(path, d: dict) -> None:
         raise RecordingError(path, f"model 'freeplay' must be [s1, s2] with s1 < s2, got {fp!r}")
     if "J" in p and p["J"] < 0:
         raise RecordingError(path, f"model inertia J is {p['J']!r}, expected >= 0")
+
+
+def read_model_file(path, what: str = "model file") -> dict:
+    """The model object of a JSON model file (``identify fit --model-out``,
+    the ``final`` entry of ``identify explain --json``, or one written by
+    hand), checked; one-line :class:`RecordingError` otherwise."""
+    import json
+    from pathlib import Path
+
+    try:
+        d = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise RecordingError(path, f"{what} not found") from None
+    except (OSError, ValueError) as e:
+        raise RecordingError(path, f"not a JSON model file ({e})") from None
+    if isinstance(d, dict) and "final" in d:
+        d = d["final"]
+    if not isinstance(d, dict) or "parameters" not in d:
+        raise RecordingError(path, "model file needs a 'parameters' object")
+    check_model(path, d)
+    return d

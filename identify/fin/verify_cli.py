@@ -34,18 +34,8 @@ def add_arguments(p):
 
 
 def read_hinge(path) -> HingeParams:
-    from ..modelfile import check_model
-    try:
-        d = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise RecordingError(path, "hinge model file not found") from None
-    except (OSError, ValueError) as e:
-        raise RecordingError(path, f"not a JSON model file ({e})") from None
-    if isinstance(d, dict) and "final" in d:
-        d = d["final"]
-    if not isinstance(d, dict) or "parameters" not in d:
-        raise RecordingError(path, "model file needs a 'parameters' object")
-    check_model(path, d)
+    from ..modelfile import read_model_file
+    d = read_model_file(path, "hinge model file")
     p = d["parameters"]
     need = ("K1", "K2", "K3", "s1", "s2", "C1", "Fc", "P")
     missing = [k for k in need if k not in p]

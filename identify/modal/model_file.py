@@ -26,7 +26,7 @@ import scipy.sparse as sp
 from ..structure.errors import ModelError
 from ..structure.importers import load_mtx, load_op4, read_mtx
 from ..structure.model import Substructure
-from ..structure.plate import ELEMENTS, KEPT, PlateSpec, build_plate, mesh_outline
+from ..structure.plate import KEPT, PlateSpec, build_plate, mesh_outline
 
 TOP_KEYS = {"model", "group", "update"}
 MODEL_KEYS = {"name", "plate", "mass", "stiffness", "dof_map", "nodes", "op4", "bdf", "op4_stiffness",
@@ -284,39 +284,11 @@ def plate_group_matrices(spec: PlateSpec, first, els, sub: Substructure, name):
     Same pyfe3d elements and properties as structure.plate.build_plate, so the
     groups of a partition of the mesh add up to the model's K and M.
     """
-    import pyfe3d
-    from pyfe3d import DOF, INT
-    from pyfe3d.shellprop_utils import isotropic_plate
+    from pyfe3d import DOF
+
+    from ..structure.plate import element_matrices
     xy, elems = mesh_outline(spec, name)
-    nn = len(xy)
-    x3 = np.zeros(3 * nn)
-    x3[0::3], x3[1::3] = xy[:, 0], xy[:, 1]
-    prop = isotropic_plate(thickness=spec.thickness, E=spec.E, nu=spec.nu, rho=spec.rho)
-    cls = ELEMENTS[spec.element]
-    data = getattr(pyfe3d, cls + "Data")()
-    probe = getattr(pyfe3d, cls + "Probe")()
-    Elem = getattr(pyfe3d, cls)
-    ne = len(els)
-    Kr = np.zeros(data.KC0_SPARSE_SIZE * ne, dtype=INT)
-    Kc = np.zeros_like(Kr)
-    Kv = np.zeros(data.KC0_SPARSE_SIZE * ne)
-    Mr = np.zeros(data.M_SPARSE_SIZE * ne, dtype=INT)
-    Mc = np.zeros_like(Mr)
-    Mv = np.zeros(data.M_SPARSE_SIZE * ne)
-    for k, ei in enumerate(els):
-        el = Elem(probe)
-        for j, n in enumerate(elems[ei], start=1):
-            setattr(el, f"n{j}", int(n))
-            setattr(el, f"c{j}", DOF * int(n))
-        el.init_k_KC0 = k * data.KC0_SPARSE_SIZE
-        el.init_k_M = k * data.M_SPARSE_SIZE
-        el.update_rotation_matrix(x3)
-        el.update_probe_xe(x3)
-        el.update_KC0(Kr, Kc, Kv, prop)
-        el.update_M(Mr, Mc, Mv, prop)
-    N = DOF * nn
-    K = sp.coo_matrix((Kv, (Kr, Kc)), shape=(N, N)).tocsr()
-    M = sp.coo_matrix((Mv, (Mr, Mc)), shape=(N, N)).tocsr()
+    K, M = element_matrices(xy, [elems[i] for i in els], spec, name)
     # rows of the substructure (after clamping) in pyfe3d's numbering
     rows = (sub.dof_map[:, 0] - first) * DOF + (sub.dof_map[:, 1] - 1)
     assert set(np.unique(sub.dof_map[:, 1])) <= set(KEPT)

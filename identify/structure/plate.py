@@ -145,11 +145,11 @@ def build_plate(spec: PlateSpec, name="plate", first_node_id=1) -> Substructure:
     return assemble_mesh(xy, elems, spec, name, first_node_id)
 
 
-def assemble_mesh(xy, elems, spec: PlateSpec, name="plate", first_node_id=1,
-                  tria_element="tria") -> Substructure:
-    """K, M of a given mesh: ``xy`` (m, 2) and 0-based connectivity, each
-    element 4 nodes (``spec.element``'s quad, or "quad" for a triangle
-    spec) or 3 nodes (``tria_element``), so one mesh may mix them."""
+def element_matrices(xy, elems, spec: PlateSpec, name="plate", tria_element="tria"):
+    """K, M (csr, pyfe3d's 6 DOF per node, all nodes of ``xy``) of the
+    elements ``elems`` (0-based connectivity, 4 nodes: ``spec.element``'s
+    quad, or "quad" for a triangle spec; 3 nodes: ``tria_element``), so one
+    mesh may mix them and a subset of elements gives that group's share."""
     import pyfe3d
     from pyfe3d import DOF, INT
     from pyfe3d.shellprop_utils import isotropic_plate
@@ -198,10 +198,25 @@ def assemble_mesh(xy, elems, spec: PlateSpec, name="plate", first_node_id=1,
         Kr, Kc, Kv, Mr, Mc, Mv = (np.concatenate([p[i] for p in parts]) for i in range(6))
     del parts
     N = DOF * nn
-    bend = np.concatenate([DOF * np.arange(nn) + (c - 1) for c in KEPT])
-    bend.sort()
     K = sp.coo_matrix((Kv, (Kr, Kc)), shape=(N, N)).tocsr()
     del Kr, Kc, Kv                      # the element arrays are the memory peak of a big mesh
+    M = sp.coo_matrix((Mv, (Mr, Mc)), shape=(N, N)).tocsr()
+    return K, M
+
+
+def assemble_mesh(xy, elems, spec: PlateSpec, name="plate", first_node_id=1,
+                  tria_element="tria") -> Substructure:
+    """K, M of a given mesh: ``xy`` (m, 2) and 0-based connectivity, each
+    element 4 nodes (``spec.element``'s quad, or "quad" for a triangle
+    spec) or 3 nodes (``tria_element``), so one mesh may mix them."""
+    from pyfe3d import DOF
+
+    xy = np.asarray(xy, dtype=float)
+    nn = len(xy)
+    K, M = element_matrices(xy, elems, spec, name, tria_element)
+    N = DOF * nn
+    bend = np.concatenate([DOF * np.arange(nn) + (c - 1) for c in KEPT])
+    bend.sort()
     # the left-out block must not couple to bending, or leaving it out would change the model
     is_bend = np.zeros(N, bool)
     is_bend[bend] = True
@@ -211,8 +226,6 @@ def assemble_mesh(xy, elems, spec: PlateSpec, name="plate", first_node_id=1,
         raise ModelError(name, f"plate membrane–bending coupling {cpl:.3g} is not negligible")
     K = Kb[:, bend].tocsr()
     del Kb
-    M = sp.coo_matrix((Mv, (Mr, Mc)), shape=(N, N)).tocsr()
-    del Mr, Mc, Mv
     M = M[bend][:, bend].tocsr()
     node_ids = np.arange(first_node_id, first_node_id + nn)
     dof_map = np.column_stack([node_ids[bend // DOF], bend % DOF + 1])
