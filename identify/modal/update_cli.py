@@ -6,10 +6,10 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
+from ..command import Command
 from ..structure.errors import ModelError
 from ..structure.mac import mac
 
@@ -202,13 +202,6 @@ def run(args) -> int:
         for p in update_figures(out, Path(args.plots)):
             print(f"wrote {p}")
     return 0
-
-
-@dataclass(frozen=True)
-class Command:
-    HELP: str
-    add_arguments: Callable
-    run: Callable
 
 
 COMMANDS = {"update": Command(HELP, add_arguments, run)}

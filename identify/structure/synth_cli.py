@@ -11,10 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..command import Command
 from .errors import ModelError
 
-from dataclasses import dataclass
-from typing import Callable
 
 HELP = "Craig–Bampton reduction and coupling of substructures (Eqs. 4–26)"
 EXAMPLE_HELP = "the paper's plate example (Fig. 6): Table 2 reproduced beside the paper's"
@@ -173,13 +172,6 @@ def run_example(args) -> int:
         print(f"wrote {args.write_toml}")
     _outputs(args, res, asm)
     return 0
-
-
-@dataclass(frozen=True)
-class Command:
-    HELP: str
-    add_arguments: Callable
-    run: Callable
 
 
 #: the commands this module gives ``identify`` (registered in identify/cli.py)
