@@ -960,7 +960,11 @@ class Engine:
         clipped_once = False
         last_print = start
         while c < start + n_total:
-            t = (c - start) / self.fs
+            # The step takes effect where the stream will be when it lands
+            # (effective_counter), which may be ahead of the block last waited
+            # for: scheduling by that sample keeps the drive on the sweep's
+            # law instead of lagging it by the acquisition's lead.
+            t = min(max(c, self.effective_counter()) - start, n_total) / self.fs
             f = f0 * (f1 / f0) ** (t / T)
             self.gen(lambda: setattr(g, "frequency", f))
             c_next = c + tick
