@@ -51,16 +51,26 @@ _held: dict[str, "RunLock"] = {}
 _held_guard = threading.Lock()
 
 
-def holder_of(path) -> str:
-    """Who holds (or last held) the lock of ``path``: 'pid N on host H since T'."""
-    try:
-        info = json.loads(lock_path(path).read_text())
-        text = f"pid {int(info['pid'])} on host {info['host']}"
-        if info.get("since"):
-            text += f", since {info['since']}"
-        return text
-    except (OSError, ValueError, KeyError, TypeError):
-        return "another process (its pid is not recorded yet)"
+def holder_of(path, wait_s: float = 0.5) -> str:
+    """Who holds (or last held) the lock of ``path``: 'pid N on host H since T'.
+
+    The holder writes its pid just after taking the lock, so a run started
+    at the same moment may read the file in between: it looks again for up
+    to ``wait_s`` before saying the pid is not known."""
+    import time
+
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            info = json.loads(lock_path(path).read_text())
+            text = f"pid {int(info['pid'])} on host {info['host']}"
+            if info.get("since"):
+                text += f", since {info['since']}"
+            return text
+        except (OSError, ValueError, KeyError, TypeError):
+            if time.monotonic() >= deadline:
+                return "another process (its pid is not recorded yet)"
+            time.sleep(0.02)
 
 
 class RunLock:
