@@ -22,9 +22,9 @@
    fin's resonance the hinge is a spring with friction, which adds lead up
    to 90° at small levels: a reversed force sensor, near 180°, fails);
    the abort limits of the plan hold throughout: every block goes through
-   the run's own conversion (:func:`rigctl.engine.limit_view`: AC-coupled
-   force and acceleration through the inverse of the AC coupling) and the
-   run's watchdog, on every channel.
+   the run's own block path (:class:`rigctl.acquisition.BlockPath`:
+   AC-coupled force and acceleration through the inverse of the AC
+   coupling, then the run's watchdog, on every channel).
 
 Prints one line per test (``ok`` / ``FAIL: reason``) and a verdict.  Exit
 status: 0 all passed; 4 something failed (the reasons are printed); 2 bad
@@ -41,11 +41,20 @@ import time
 
 import numpy as np
 
+from .drivers import RigError
 from .level import tone, whole_cycles
 from .plans import PlanError, load_plan
-from .drivers import RigError
-from .safety import (EXIT_FAULT, EXIT_OK, INTERRUPT_RAMP_S, SIGNAL_RAMP_S, SIGNAL_STATUS,
-                     Shutdown, Watchdog, stall_deadline_s)
+from .safety import (
+    EXIT_FAULT,
+    EXIT_OK,
+    INTERRUPT_RAMP_S,
+    SIGNAL_RAMP_S,
+    SIGNAL_STATUS,
+    Shutdown,
+    Watchdog,
+    ramp,
+    stall_deadline_s,
+)
 
 SENSORS = ("force", "displacement", "acceleration")
 
@@ -149,8 +158,7 @@ class _StallWatch(threading.Thread):
                 return
 
 
-def _acquire(dig, n, labels, fs, watchdog, on_block=None, stopper=None, block=None,
-             watch=None):
+def _acquire(dig, n, labels, fs, on_block=None, stopper=None, block=None, watch=None):
     """n samples of every input (volts) from the running acquisition."""
     parts, ovl = [], {l: False for l in labels}
     got = 0
@@ -224,7 +232,7 @@ def run(args) -> int:
 
 
 def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
-    from .engine import Conditioner, limit_view
+    from .acquisition import BlockPath, Conditioner
     from .rig_setup import AC_CORNER_HZ, block_size_for
 
     stopper = stopper or _Stopper(rig)
@@ -272,7 +280,7 @@ def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
     n_rest = int(0.5 * fs)
     # a FETC? times out after its block's duration + this, not the largest block's
     dig.FETCH_MARGIN_S = 0.3
-    x, ovl = _acquire(dig, n_rest + block, labels, fs, watchdog, stopper=stopper, block=block)
+    x, ovl = _acquire(dig, n_rest + block, labels, fs, stopper=stopper, block=block)
     x = x[block:]          # skip the first block (inputs settling)
     noise = {}
     for i, l in enumerate(labels):
@@ -305,14 +313,13 @@ def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
         return
 
     # ---- loop check
-    broken = []
-    # the run's conversion: the AC-coupled force and acceleration are checked
+    broken: list[str] = []
+    # the run's block path: the AC-coupled force and acceleration are checked
     # at their true level, through the inverse of the AC coupling
-    cond = Conditioner(labels, sens, fs, AC_CORNER_HZ)
+    path = BlockPath(labels, sens, Conditioner(labels, sens, fs, AC_CORNER_HZ), watchdog)
 
     def on_block(v, blk):
-        data, ovl_, _, _ = limit_view(labels, sens, cond, blk)
-        b = watchdog.check_block(data, ovl_)
+        b = path.feed(blk).broken
         if b and not broken:
             broken.append(b)
             stopper.drive_vpp = 0.0
@@ -320,7 +327,7 @@ def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
             raise _LimitBroken(b)
 
     def acquire(n):
-        return _acquire(dig, n, labels, fs, watchdog, on_block, stopper, block, watch)
+        return _acquire(dig, n, labels, fs, on_block, stopper, block, watch)
 
     def amplitude(vpp):
         gen.amplitude = vpp
@@ -338,16 +345,13 @@ def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
         gen.output_on()
         stopper.check()
         steps = 10
-        for k in range(1, steps + 1):
-            amplitude(max(1e-3, drive_vpp * k / steps))
-            acquire(block)
+        ramp(amplitude, 0.0, drive_vpp, steps, lambda: acquire(block))
         settle = int(max(0.3 * fs, 5 * fs / f))
         n_meas = whole_cycles(int(max(0.5 * fs, 10 * fs / f)), fs, f, 2)
         acquire(settle)
         y, ovl = acquire(n_meas)
-        for k in range(steps - 1, 0, -1):
-            amplitude(max(1e-3, drive_vpp * k / steps))
-            acquire(block)
+        # down to a tenth: output off is the ramp's last step
+        ramp(amplitude, drive_vpp, drive_vpp / steps, steps - 1, lambda: acquire(block))
     except _LimitBroken:
         pass
     except RigError:

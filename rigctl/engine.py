@@ -1,22 +1,23 @@
-"""The run engine: acquisition thread, watchdog on every block, plan execution.
+"""The run engine: one plan on a connected, configured rig, start to end.
 
 Threads
 -------
-* **acquisition** (:class:`Acquisition`): fetches digitizer blocks without
-  pause, converts them to SI and conditions them (:class:`Conditioner`),
-  checks EVERY block against the abort limits (:class:`~rigctl.safety.Watchdog`,
-  through :func:`limit_view`, which ``rigctl check`` uses too) and trips
-  the shutdown at once on a broken limit, then hands the block to the
-  run-file writer and to a ring buffer the controller reads.
+* **acquisition** (:class:`rigctl.acquisition.Acquisition`): fetches
+  digitizer blocks without pause, sends EVERY block through the block path
+  (:class:`rigctl.acquisition.BlockPath`: conditioning and the watchdog,
+  as ``rigctl check`` does) and trips the shutdown at once on a broken
+  limit, then hands the block to the run-file writer and to a ring buffer
+  the plan reads.
 * **stall watch**: no new block within
   :func:`~rigctl.safety.stall_deadline_s` is a digitizer fault (a hung
   ``FETC?`` would otherwise block for its whole timeout, blind).
 * **monitor**: polls the amplifier (latched fault), the laser head (out of
   range / alarm) and the generator (heartbeat) every ``MONITOR_PERIOD_S``
   with a ``POLL_TIMEOUT_S`` reply timeout, and once more after the plan.
-* **plan** (:meth:`Engine.run_plan`, in a worker thread): sets the
-  generator, waits on the acquisition's sample counter (so ``--fast`` and
-  real time behave alike), runs level control, marks segments.
+* **plan** (:meth:`Engine.run_plan`, in a worker thread): rest reference,
+  amplifier on, then for each segment the procedure registered for its
+  kind (:mod:`rigctl.procedures`) and a rest.  Procedures wait on the
+  acquisition's sample counter (so ``--fast`` and real time behave alike).
 * the main thread only waits, and handles the signals: Ctrl-C (once: ramp
   down and finish; twice: output off at once), SIGTERM and SIGHUP (as the
   first Ctrl-C, with a short ramp; exit 143 / 129).
@@ -31,22 +32,38 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass
+from typing import Any, Callable
 
 import numpy as np
 
 from identify.runfile import ChannelSpec
 
+from .acquisition import Acquisition, BlockPath, Conditioner, Ring
 from .blocks import Block
 from .drivers import RigError
-from .level import (LevelNotReachable, SineLevelController, SweepTracker, db, rms, tone,
-                    whole_cycles)
-from .safety import (DRIVE_OFF_DEADLINE_S, EXIT_FAULT, EXIT_INTERNAL, EXIT_INTERRUPT,
-                     EXIT_LEVEL, EXIT_LIMIT, EXIT_OK, EXIT_STREAM, INTERRUPT_RAMP_S, LIMIT_RAMP_S,
-                     SIGNAL_RAMP_S, SIGNAL_STATUS, Shutdown, Watchdog, stall_deadline_s)
-from .stream import RunWriter, StreamError
+from .level import LevelNotReachable
+from .procedures import SegmentResult, procedure_for
+from .safety import (
+    DRIVE_OFF_DEADLINE_S,
+    EXIT_FAULT,
+    EXIT_INTERNAL,
+    EXIT_INTERRUPT,
+    EXIT_LEVEL,
+    EXIT_OK,
+    EXIT_STREAM,
+    INTERRUPT_RAMP_S,
+    LIMIT_RAMP_S,
+    MIN_AMPLITUDE_VPP,
+    SIGNAL_RAMP_S,
+    SIGNAL_STATUS,
+    Shutdown,
+    Watchdog,
+    ramp,
+    stall_deadline_s,
+)
+from .stream import RunWriter
 
-__all__ = ["Conditioner", "Acquisition", "Engine", "Aborted", "MONITOR_PERIOD_S", "limit_view"]
+__all__ = ["Engine", "Aborted", "MONITOR_PERIOD_S", "POLL_TIMEOUT_S", "tolerate_lost_terminal"]
 
 MONITOR_PERIOD_S = 0.1
 #: Reply timeout of the monitor's polls [s]: a healthy instrument answers a
@@ -60,11 +77,7 @@ GEN_IDLE_S = 0.3
 STALL_POLL_S = 0.01
 #: Longest interval between two stall-watch polls counted as observed [s].
 STALL_GAP_CAP_S = 0.05
-#: Reply margin of a FETC? beyond the block's own duration [s]: the stall
-#: watch, not this timeout, detects a digitizer that stopped; a short one
-#: just frees the acquisition thread soon after.
-FETCH_MARGIN_S = 0.3
-#: Ring buffer of conditioned samples the controller reads [s].
+#: Ring buffer of conditioned samples the plan reads [s].
 RING_S = 20.0
 #: Steps of an amplitude ramp (one per block): switching on, off and level steps.
 RAMP_STEPS = 10
@@ -72,224 +85,6 @@ RAMP_STEPS = 10
 
 class Aborted(Exception):
     """The plan stops because the shutdown tripped."""
-
-
-# --------------------------------------------------------------------- conditioning
-
-class Conditioner:
-    """Volts → SI, AC-coupling inverse, latency alignment (see rig_setup)."""
-
-    def __init__(self, labels, sensors, fs: float, ac_corner_hz: float):
-        self.labels = list(labels)
-        self.fs = float(fs)
-        self.sens = np.array([sensors[l].sensitivity for l in self.labels])
-        self.ac = [i for i, l in enumerate(self.labels) if sensors[l].coupling == "AC"]
-        self.a = 1.0 / (1.0 + 2.0 * math.pi * ac_corner_hz / self.fs)
-        self._x_prev = np.zeros(len(self.labels))
-        self._y_prev = np.zeros(len(self.labels))
-        self.delay = np.array([sensors[l].latency_s * self.fs for l in self.labels])
-        # look-ahead held back: the largest latency plus the interpolation stencil
-        self.hold = int(math.ceil(self.delay.max())) + 2 if self.delay.max() > 0 else 0
-        self._buf = None            # SI samples not yet emitted (+ 1 sample of history)
-        self._buf_first = None      # counter of _buf[0]
-        self._emitted = None        # counter of the next sample to emit
-
-    def to_si(self, volts: np.ndarray) -> np.ndarray:
-        x = np.asarray(volts, dtype=np.float64) / self.sens
-        if self.ac:
-            a = self.a
-            for j in self.ac:
-                y = x[:, j]
-                d = y / a
-                d[1:] -= y[:-1]
-                d[0] -= self._y_prev[j]
-                out = self._x_prev[j] + np.cumsum(d)
-                self._y_prev[j] = y[-1]
-                self._x_prev[j] = out[-1]
-                x[:, j] = out
-        return x
-
-    def push(self, first: int, volts: np.ndarray, final: bool = False):
-        """Feed one block; returns (first_counter, SI array) ready to record
-        (possibly empty), holding back the look-ahead the latency needs."""
-        x = self.to_si(volts) if len(volts) else np.zeros((0, len(self.labels)))
-        if self._buf is None:
-            self._buf, self._buf_first, self._emitted = x, int(first), int(first)
-        else:
-            self._buf = np.vstack([self._buf, x])
-        end = self._buf_first + len(self._buf)          # next counter to come
-        upto = end if final else end - self.hold
-        n = upto - self._emitted
-        if n <= 0:
-            return self._emitted, np.zeros((0, len(self.labels)))
-        i0 = self._emitted - self._buf_first
-        idx = np.arange(i0, i0 + n)
-        out = self._buf[i0:i0 + n].copy()
-        last = len(self._buf) - 1
-        for j, d in enumerate(self.delay):
-            if d <= 0:
-                continue
-            out[:, j] = _lagrange4(self._buf[:, j], idx + d, last)
-        first_out = self._emitted
-        self._emitted = upto
-        keep_from = max(0, (self._emitted - self._buf_first) - 2)
-        self._buf = self._buf[keep_from:]
-        self._buf_first += keep_from
-        return first_out, out
-
-
-def _lagrange4(y, t, last):
-    """y at fractional positions t (4-point Lagrange; clamped at the ends)."""
-    t = np.clip(t, 0, last)
-    i = np.clip(np.floor(t).astype(int), 1, max(1, last - 2))
-    u = t - i
-    ym1 = y[np.clip(i - 1, 0, last)]
-    y0 = y[np.clip(i, 0, last)]
-    y1 = y[np.clip(i + 1, 0, last)]
-    y2 = y[np.clip(i + 2, 0, last)]
-    return (-u * (u - 1) * (u - 2) / 6 * ym1 + (u + 1) * (u - 1) * (u - 2) / 2 * y0
-            - (u + 1) * u * (u - 2) / 2 * y1 + (u + 1) * u * (u - 1) / 6 * y2)
-
-
-def limit_view(labels, sensors, conditioner, blk):
-    """What the watchdog checks in one digitizer block, and the conditioned block.
-
-    Returns ``(data, overload, si_first, si)``: ``data`` maps every channel
-    to its samples in SI units -- DC-coupled inputs straight from the block
-    (volts / sensitivity, no look-ahead wait), AC-coupled ones (force,
-    acceleration) from the conditioner, whose inverse of the AC coupling
-    gives the true level -- ``overload`` the block's flags by channel, and
-    ``(si_first, si)`` the conditioner's output to record.  ``rigctl run``
-    and ``rigctl check`` both go through here, so both check every limit on
-    every channel."""
-    volts = np.asarray(blk.data, dtype=np.float64)
-    ovl = {labels[i]: bool(blk.overload[ch]) for i, ch in enumerate(blk.channels)}
-    data = {l: volts[:, i] / sensors[l].sensitivity for i, l in enumerate(labels)
-            if sensors[l].coupling == "DC"}
-    si_first, si = conditioner.push(int(blk.first_sample), volts)
-    for i, l in enumerate(labels):
-        if sensors[l].coupling == "AC" and len(si):
-            data[l] = si[:, i]
-    return data, ovl, si_first, si
-
-
-class Ring:
-    """The last ``capacity`` conditioned samples of every channel."""
-
-    def __init__(self, labels, capacity: int):
-        self.labels = list(labels)
-        self.cap = int(capacity)
-        self.data = np.zeros((self.cap, len(self.labels)))
-        self.end = None              # counter after the newest sample
-        self.cond = threading.Condition()
-
-    def append(self, first: int, x: np.ndarray):
-        n = len(x)
-        if n == 0:
-            return
-        with self.cond:
-            if n >= self.cap:
-                x, first, n = x[-self.cap:], first + n - self.cap, self.cap
-            pos = first % self.cap
-            k = min(n, self.cap - pos)
-            self.data[pos:pos + k] = x[:k]
-            if k < n:
-                self.data[:n - k] = x[k:]
-            self.end = first + n
-            self.cond.notify_all()
-
-    def window(self, c0: int, c1: int, label: str) -> np.ndarray | None:
-        with self.cond:
-            if self.end is None or c1 > self.end or c0 < self.end - self.cap or c1 <= c0:
-                return None
-            j = self.labels.index(label)
-            idx = np.arange(c0, c1) % self.cap
-            return self.data[idx, j].copy()
-
-
-# --------------------------------------------------------------------- acquisition
-
-class Acquisition(threading.Thread):
-    def __init__(self, engine: "Engine"):
-        super().__init__(name="acquisition", daemon=True)
-        self.e = engine
-        self.stop_flag = threading.Event()
-        self.next_counter = 0        # acquisition counter after the last fetched block
-        self.started_evt = threading.Event()
-        self.error: BaseException | None = None
-        self.blocks = 0
-        #: time.monotonic() of the last block received (the stall watch reads it)
-        self.last_block_t = time.monotonic()
-
-    def run(self):
-        e = self.e
-        dig = e.rig.digitizer
-        try:
-            dig.FETCH_MARGIN_S = FETCH_MARGIN_S
-        except Exception:
-            pass
-        self.last_block_t = time.monotonic()
-        try:
-            while not self.stop_flag.is_set():
-                blk = dig.fetch(e.block)
-                self.last_block_t = time.monotonic()
-                self._handle(blk)
-                if blk.end:
-                    break
-        except RigError as exc:
-            if not self.stop_flag.is_set():
-                self.error = exc
-                e.fault(f"digitizer: {exc}")
-        except BaseException as exc:     # never die silently: the drive must stop
-            self.error = exc
-            e.trip("internal", f"acquisition failed: {type(exc).__name__}: {exc}", EXIT_INTERNAL,
-                   ramp_s=None)
-        finally:
-            self.started_evt.set()
-            try:
-                self._flush_tail()
-            except Exception:
-                pass
-
-    def _handle(self, blk):
-        e = self.e
-        labels = [blk.labels.get(ch, f"ch{ch}") for ch in blk.channels]
-        if labels != e.labels:
-            raise RuntimeError(f"digitizer channels changed: {labels} != {e.labels}")
-        self.blocks += 1
-        # Watchdog first, on the block as it arrived (SI, before alignment).
-        first = int(blk.first_sample)
-        quick, ovl, si_first, si = limit_view(e.labels, e.sensors, e.conditioner, blk)
-        broken = e.watchdog.check_block(quick, ovl)
-        self.next_counter = blk.next_sample
-        if broken and not e.shutdown.tripped:
-            e.trip("limit", broken, EXIT_LIMIT, ramp_s=LIMIT_RAMP_S)
-        if blk.gap:
-            e.event("gap", f"digitizer samples missing before {first}: {blk.gap}")
-        if blk.overrun:
-            e.event("overrun", f"digitizer buffer overrun before sample {first}")
-        self._emit(si_first, si, ovl, blk)
-        self.started_evt.set()
-
-    def _emit(self, first, si, ovl, blk=None):
-        e = self.e
-        if len(si) == 0:
-            return
-        e.ring.append(first, si)
-        block = Block(first, {l: si[:, i].astype(np.float32) for i, l in enumerate(e.labels)},
-                      dict(ovl))
-        try:
-            e.writer.put(block)
-        except StreamError as exc:
-            e.trip("stream", str(exc), EXIT_STREAM, ramp_s=LIMIT_RAMP_S)
-
-    def _flush_tail(self):
-        e = self.e
-        if e.conditioner._buf is None:
-            return
-        first, si = e.conditioner.push(self.next_counter, np.zeros((0, len(e.labels))),
-                                       final=True)
-        self._emit(first, si, {})
 
 
 class _Tolerant:
@@ -316,7 +111,7 @@ class _Tolerant:
         return getattr(self._stream, name)
 
 
-def tolerate_lost_terminal():
+def tolerate_lost_terminal() -> None:
     import sys
     for name in ("stdout", "stderr"):
         stream = getattr(sys, name)
@@ -344,23 +139,29 @@ def _with_timeout(dev, timeout_s, fn):
 
 # --------------------------------------------------------------------- engine
 
-@dataclass
-class SegmentResult:
-    index: int
-    kind: str
-    frequency_hz: float
-    target: float
-    achieved: float
-    drive_vpp: float
-    first: int
-    last: int
+def _heartbeat_generator(gen) -> str | None:
+    gen.wait_complete()
+    return None
+
+
+def _poll_amplifier(amp) -> str | None:
+    st = amp.status()
+    return f"amplifier tripped: {st.fault}" if st.fault else None
+
+
+def _poll_laser(laser) -> str | None:
+    s = laser.status()
+    return f"laser head status {s}" if s != "OK" else None
 
 
 class Engine:
-    """One run of one plan on a connected, configured :class:`~rigctl.rig_setup.Rig`."""
+    """One run of one plan on a connected, configured :class:`~rigctl.rig_setup.Rig`.
+
+    To the procedures it is a :class:`rigctl.procedures.RunContext`."""
 
     def __init__(self, rig, plan, out_path, *, fs: float, block: int, ac_corner_hz: float,
-                 printer=None, mode="w-", rest_reference: bool = True):
+                 printer: Callable[[str], object] | None = None, mode: str = "w-",
+                 rest_reference: bool = True):
         self.rig = rig
         self.plan = plan
         self.fs = float(fs)
@@ -372,16 +173,19 @@ class Engine:
         self.conditioner = Conditioner(self.labels, self.sensors, self.fs, ac_corner_hz)
         self.ring = Ring(self.labels, int(RING_S * self.fs))
         self.watchdog = Watchdog(plan.limits)
+        self.path = BlockPath(self.labels, self.sensors, self.conditioner, self.watchdog)
         self.drive_vpp = 0.0
         self.shutdown = Shutdown(rig, log=lambda m: self.print(f"# {m}"),
                                  drive_vpp=lambda: self.drive_vpp)
         self.results: list[SegmentResult] = []
+        self.memory: dict[str, Any] = {}
         self.interrupts = 0
         self._mode = mode
-        self.writer = None
-        self.acq = None
-        self.t_detect = None
-        self.status = None
+        self._writer: RunWriter | None = None
+        self._acq: Acquisition | None = None
+        self.t_detect: float | None = None
+        self.status: int | None = None
+        self.summary: Any = None
         # the controller stays 5 % inside the drive-voltage abort limit
         self.max_drive_vpp = min(10.0, 0.95 * 2.0 * float(plan.limits.drive_voltage_v))
         self._gen_lock = threading.Lock()
@@ -392,52 +196,68 @@ class Engine:
         # trips are timed on the monotonic clock, run-file events on the wall clock
         self._mono_to_wall = time.time() - time.monotonic()
 
-    def print(self, text):
+    def print(self, text: str) -> None:
         # a closed terminal (SIGHUP, dropped SSH) must not stop the shutdown
         try:
             self._printer(text)
         except (OSError, ValueError):
             pass
 
+    @property
+    def writer(self) -> RunWriter:
+        if self._writer is None:
+            raise RuntimeError("the run file is not open yet")
+        return self._writer
+
+    @property
+    def acq(self) -> Acquisition:
+        if self._acq is None:
+            raise RuntimeError("the acquisition has not started")
+        return self._acq
+
     # ------------------------------------------------------------ helpers
 
-    def channel_specs(self):
+    def channel_specs(self) -> list[ChannelSpec]:
         specs = []
         for l in self.labels:
             c = self.sensors[l]
             attrs = {"input": int(self.rig.channel_map[l]), "coupling": c.coupling,
                      "iepe": bool(c.iepe), "latency_corrected_s": float(c.latency_s)}
             if c.coupling == "AC":
-                attrs["ac_corrected_hz"] = float(self.conditioner_corner)
+                attrs["ac_corrected_hz"] = float(self.conditioner.corner_hz)
             specs.append(ChannelSpec(name=l, quantity=c.quantity, units=c.units, dtype="f4",
                                      sensitivity=c.sensitivity, sensitivity_units=c.sensitivity_units,
                                      range=c.range_v / c.sensitivity, attrs=attrs))
         return specs
 
-    @property
-    def conditioner_corner(self):
-        a = self.conditioner.a
-        return (1.0 / a - 1.0) * self.fs / (2 * math.pi)
-
     def now_s(self) -> float:
-        return (self.acq.next_counter if self.acq else 0) / self.fs
+        return (self._acq.next_counter if self._acq else 0) / self.fs
 
-    def event(self, kind, message, sample=None):
+    def event(self, kind: str, message: str, sample: int | None = None) -> None:
         try:
-            if self.writer is not None:
-                self.writer.event(kind, message, sample=sample)
+            if self._writer is not None:
+                self._writer.event(kind, message, sample=sample)
         except Exception:
             pass
 
-    def event_at(self, kind, message, t_mono):
+    def event_at(self, kind: str, message: str, t_mono: float) -> None:
         """Record an event stamped at ``t_mono`` (time.monotonic()), not when queued."""
         try:
-            if self.writer is not None:
-                self.writer.event(kind, message, time_s=t_mono + self._mono_to_wall)
+            if self._writer is not None:
+                self._writer.event(kind, message, time_s=t_mono + self._mono_to_wall)
         except Exception:
             pass
 
-    def trip(self, kind, message, status, *, ramp_s, t_detect=None):
+    def record(self, block: Block) -> None:
+        """The acquisition's block to the run file (StreamError propagates)."""
+        self.writer.put(block)
+
+    @property
+    def tripped(self) -> bool:
+        return self.shutdown.tripped
+
+    def trip(self, kind: str, message: str, status: int, *, ramp_s: float | None,
+             t_detect: float | None = None):
         """Stop the run: make the rig safe and record the detection, each
         shutdown step and the latency (module docstring of rigctl.safety)."""
         t_detect = time.monotonic() if t_detect is None else t_detect
@@ -459,7 +279,6 @@ class Engine:
             deadline += ramp_s
         self.record_shutdown(t.steps, t.t_detect, f"{kind} detected", deadline)
         return t
-
     def record_shutdown(self, steps, t0, why, deadline_s=DRIVE_OFF_DEADLINE_S):
         """One ``shutdown_step`` event per step (at its completion) and an
         ``output_off`` event at the moment the drive was off, with the latency."""
@@ -490,11 +309,12 @@ class Engine:
     def fault(self, message, t_detect=None):
         return self.trip("fault", message, EXIT_FAULT, ramp_s=None, t_detect=t_detect)
 
-    def check(self):
-        if self.shutdown.tripped:
-            raise Aborted(self.shutdown.trip.message)
+    def check(self) -> None:
+        trip = self.shutdown.trip
+        if trip is not None:
+            raise Aborted(trip.message)
 
-    def wait_counter(self, counter: int):
+    def wait_counter(self, counter: int) -> None:
         """Block until the acquisition has passed ``counter`` (or a trip)."""
         while True:
             self.check()
@@ -510,7 +330,7 @@ class Engine:
         """A counter from which a generator change just made is surely in effect."""
         return int(self.acq.next_counter + 2 * self.block + self.conditioner.hold)
 
-    def gen(self, fn, *args):
+    def gen(self, fn: Callable[..., Any], *args: Any) -> Any:
         """Run a generator command from the plan thread (a fault trips)."""
         self.check()
         try:
@@ -522,8 +342,8 @@ class Engine:
             self.fault(f"generator: {exc}")
             raise Aborted(str(exc)) from None
 
-    def set_amplitude(self, vpp):
-        vpp = float(min(max(vpp, 1e-3), self.max_drive_vpp))
+    def set_amplitude(self, vpp: float) -> float:
+        vpp = float(min(max(vpp, MIN_AMPLITUDE_VPP), self.max_drive_vpp))
         g = self.rig.generator
 
         def _set():
@@ -532,7 +352,7 @@ class Engine:
         self.drive_vpp = vpp
         return vpp
 
-    def wait_blocks(self, n: int = 1):
+    def wait_blocks(self, n: int = 1) -> None:
         """Let ``n`` more blocks be acquired (paces ramps in real time and --fast alike)."""
         target = self.acq.next_counter + n * self.block
         while self.acq.next_counter < target:
@@ -542,77 +362,56 @@ class Engine:
             with self.ring.cond:
                 self.ring.cond.wait(0.05)
 
-    def ramp_to(self, vpp, steps: int = RAMP_STEPS):
+    def ramp_to(self, vpp: float, steps: int = RAMP_STEPS) -> float:
         """Change the amplitude in ``steps`` steps, one per block (no shock)."""
         a0 = self.drive_vpp
-        vpp = float(min(max(vpp, 1e-3), self.max_drive_vpp))
+        vpp = float(min(max(vpp, MIN_AMPLITUDE_VPP), self.max_drive_vpp))
         if a0 > 0 and abs(vpp - a0) <= 0.1 * max(a0, vpp):
             steps = 1
-        for k in range(1, steps + 1):
-            self.set_amplitude(a0 + (vpp - a0) * k / steps)
-            if k < steps:
-                self.wait_blocks(1)
+        ramp(self.set_amplitude, a0, vpp, steps, self.wait_blocks, pause_after_last=False)
         return self.drive_vpp
 
-    def drive_on(self, configure, vpp):
+    def drive_on(self, configure: Callable[[float], Any], vpp: float) -> float:
         """Configure the waveform at the smallest amplitude, output on, ramp up."""
         g = self.rig.generator
-        self.gen(lambda: configure(1e-3))
-        self.drive_vpp = 1e-3
+        self.gen(lambda: configure(MIN_AMPLITUDE_VPP))
+        self.drive_vpp = MIN_AMPLITUDE_VPP
         self.gen(g.output_on)
         return self.ramp_to(vpp)
 
-    def drive_off(self):
+    def drive_off(self) -> None:
         g = self.rig.generator
-        if self.drive_vpp > 1e-3:
-            self.ramp_to(1e-3)
+        if self.drive_vpp > MIN_AMPLITUDE_VPP:
+            self.ramp_to(MIN_AMPLITUDE_VPP)
         self.gen(g.output_off)
         self.drive_vpp = 0.0
 
-    def status_line(self, seg_no, n_segs, text):
+    def status_line(self, seg_no: int, n_segs: int, text: str) -> None:
         self.print(f"[{self.now_s():8.2f} s] seg {seg_no + 1}/{n_segs} {text}")
 
     # ------------------------------------------------------------ monitor thread
 
-    def _monitor(self):
-        """Poll the amplifier (latched fault), the laser head (status) and the
-        generator (a heartbeat: it may have nothing to do during a dwell, and
-        a hung generator must not go unnoticed), each with a
-        ``POLL_TIMEOUT_S`` reply timeout; once more after the stop is asked for, so an instrument that
-        stops answering at the very end of the plan is caught before the exit
-        status is decided."""
+    def poll_instruments(self, *, monitoring: bool) -> str | None:
+        """One status poll, each with a ``POLL_TIMEOUT_S`` reply timeout, of
+        the amplifier (latched fault) and the laser head (status); while
+        ``monitoring``, also the generator (a heartbeat: it may have nothing
+        to do during a dwell, and a hung generator must not go unnoticed),
+        and none after the run has tripped.  The first problem, or None."""
         rig = self.rig
-        polls = [("amplifier", rig.amplifier, self._poll_amplifier),
-                 ("laser", rig.laser, self._poll_laser),
-                 ("generator", rig.generator, self._heartbeat_generator)]
-        while True:
-            last = self.monitor_stop.wait(MONITOR_PERIOD_S)
-            for name, dev, poll in polls:
-                if self.shutdown.tripped:
-                    return
-                if dev is None:
-                    continue
-                if name == "generator" and time.monotonic() - self.gen_last_ok < GEN_IDLE_S:
-                    # only while the plan leaves the generator alone (a dwell,
-                    # a rest): a plan command that gets no reply is caught by
-                    # its own timeout, and a sweep's once-per-block frequency
-                    # steps must not wait for a heartbeat
-                    continue
-                try:
-                    problem = _with_timeout(dev, POLL_TIMEOUT_S, poll)
-                except RigError as exc:
-                    problem = f"{name}: {exc}"
-                if problem:
-                    self.fault(problem)
-                    return
-            if last:
-                return
-
-    def _instrument_problem(self) -> str | None:
-        """One status poll of the amplifier and the laser head now."""
-        for name, dev, poll in (("amplifier", self.rig.amplifier, self._poll_amplifier),
-                                ("laser", self.rig.laser, self._poll_laser)):
+        polls = [("amplifier", rig.amplifier, _poll_amplifier),
+                 ("laser", rig.laser, _poll_laser)]
+        if monitoring:
+            polls.append(("generator", rig.generator, _heartbeat_generator))
+        for name, dev, poll in polls:
+            if monitoring and self.shutdown.tripped:
+                return None
             if dev is None:
+                continue
+            if name == "generator" and time.monotonic() - self.gen_last_ok < GEN_IDLE_S:
+                # only while the plan leaves the generator alone (a dwell,
+                # a rest): a plan command that gets no reply is caught by
+                # its own timeout, and a sweep's once-per-block frequency
+                # steps must not wait for a heartbeat
                 continue
             try:
                 problem = _with_timeout(dev, POLL_TIMEOUT_S, poll)
@@ -622,22 +421,20 @@ class Engine:
                 return problem
         return None
 
-    @staticmethod
-    def _heartbeat_generator(gen):
-        gen.wait_complete()
-        return None
+    def _monitor(self) -> None:
+        """Poll the instruments every ``MONITOR_PERIOD_S``; once more after
+        the stop is asked for, so an instrument that stops answering at the
+        very end of the plan is caught before the exit status is decided."""
+        while True:
+            last = self.monitor_stop.wait(MONITOR_PERIOD_S)
+            problem = self.poll_instruments(monitoring=True)
+            if problem:
+                self.fault(problem)
+                return
+            if last or self.shutdown.tripped:
+                return
 
-    @staticmethod
-    def _poll_amplifier(amp):
-        st = amp.status()
-        return f"amplifier tripped: {st.fault}" if st.fault else None
-
-    @staticmethod
-    def _poll_laser(laser):
-        s = laser.status()
-        return f"laser head status {s}" if s != "OK" else None
-
-    def _stall_watch(self):
+    def _stall_watch(self) -> None:
         """No new digitizer block within the stall deadline is a fault: the
         limits cannot be checked without samples (the fetch itself may hang
         for its whole timeout)."""
@@ -709,9 +506,9 @@ class Engine:
             for sig, h in old_handlers.items():
                 signal.signal(sig, h)
 
-    def _run(self, meta) -> int:
+    def _run(self, meta: dict) -> int:
         rig, plan = self.rig, self.plan
-        self.writer = RunWriter(self.out_path, self.channel_specs(), sample_rate_hz=self.fs,
+        self._writer = RunWriter(self.out_path, self.channel_specs(), sample_rate_hz=self.fs,
                                 plan=plan.to_dict(), instruments=meta.get("instruments"),
                                 sensors=meta.get("sensors"), arm_length_m=plan.arm_length_m,
                                 mode=self._mode, first_sample=None,
@@ -725,7 +522,7 @@ class Engine:
                     dev.timeout_s = POLL_TIMEOUT_S
             except Exception:
                 pass
-        self.acq = Acquisition(self)
+        self._acq = Acquisition(self, rig.digitizer, self.block, self.path, self.ring)
         try:
             rig.digitizer.start()
         except RigError as exc:
@@ -752,7 +549,7 @@ class Engine:
             except LevelNotReachable as exc:
                 # a level lost because the amplifier tripped (or the laser
                 # failed) is that instrument's fault, whichever noticed first
-                problem = self._instrument_problem()
+                problem = self.poll_instruments(monitoring=False)
                 if problem:
                     self.fault(problem)
                 else:
@@ -797,7 +594,8 @@ class Engine:
                 self.shutdown.done.wait(5)
             self._stop_acquisition()
             complete = not self.shutdown.tripped
-            status = EXIT_OK if complete else self.shutdown.trip.status
+            trip = self.shutdown.trip
+            status = EXIT_OK if trip is None else trip.status
             try:
                 summary = self.writer.close(complete=complete, raise_on_error=False)
                 if summary.errors and status == EXIT_OK:
@@ -810,8 +608,8 @@ class Engine:
         self.status = status
         return status
 
-    def _stop_acquisition(self):
-        acq = self.acq
+    def _stop_acquisition(self) -> None:
+        acq = self._acq
         if acq is None:
             return
         # let the last samples after the output went off reach the file
@@ -828,9 +626,10 @@ class Engine:
 
     # ------------------------------------------------------------ plan execution
 
-    def run_plan(self):
+    def run_plan(self) -> None:
         plan = self.plan
         segs = plan.segments()
+        procedures = [procedure_for(seg.kind) for seg in segs]     # before any drive
         rig = self.rig
         # rest reference: where the fin sits before any drive
         c0 = self.effective_counter()
@@ -850,19 +649,13 @@ class Engine:
                    f"{plan.total_duration_s():.1f} s of drive; control channel "
                    f"{plan.control_channel} [{plan.level_units}]; drive limit "
                    f"{self.max_drive_vpp:g} Vpp")
-        gain_guess = {}          # frequency -> level per Vpp from the previous level
-        for seg in segs:
+        for seg, proc in zip(segs, procedures):
             self.check()
-            if seg.kind == "sine":
-                self._sine(seg, len(segs), gain_guess)
-            elif seg.kind == "sweep":
-                self._sweep(seg, len(segs))
-            elif seg.kind == "random":
-                self._random(seg, len(segs))
+            proc(self, seg, len(segs))
             self._rest(seg, len(segs))
         self.print(f"[{self.now_s():8.2f} s] plan complete")
 
-    def _rest(self, seg, n_segs):
+    def _rest(self, seg, n_segs: int) -> None:
         self.drive_off()
         if seg.rest_s > 0:
             c = self.effective_counter()
@@ -871,156 +664,3 @@ class Engine:
             self.wait_counter(c + n)
             self.writer.end_segment(sample=c + n - 1)
             self.status_line(seg.index, n_segs, f"rest {seg.rest_s:g} s")
-
-    def _measure_sine(self, f, n_meas, settle_n, control):
-        c = self.effective_counter() + settle_n
-        self.wait_counter(c + n_meas)
-        x = self.ring.window(c, c + n_meas, control)
-        d = self.ring.window(c, c + n_meas, "drive") if "drive" in self.labels else None
-        a, _ = tone(x, self.fs, f)
-        return a, (tone(d, self.fs, f)[0] if d is not None else math.nan)
-
-    def _sine(self, seg, n_segs, gain_guess):
-        plan, g = self.plan, self.rig.generator
-        f, target, control = seg.frequency_hz, seg.level, plan.control_channel
-        units = seg.level_units
-        per = self.fs / f
-        # measurement: whole cycles, at least 0.1 s and 2 cycles; settle 3 cycles / 0.1 s
-        n_meas = whole_cycles(int(max(0.1 * self.fs, 2 * per)) + int(per), self.fs, f, 2)
-        settle_n = int(max(0.1 * self.fs, 3 * per))
-        gpv = gain_guess.get(f)
-        init = (target / gpv) if gpv else 0.05
-        ctl = SineLevelController(target, self.max_drive_vpp, initial_vpp=init)
-        self.drive_on(lambda a: g.configure_sine(f, a), ctl.propose())
-        self.event("drive", f"segment {seg.index}: sine {f:g} Hz, target {target:g} {units}")
-        while True:
-            vpp = self.ramp_to(ctl.propose())
-            level, drive_pk = self._measure_sine(f, n_meas, settle_n, control)
-            ok = ctl.update(vpp, level)      # LevelNotReachable propagates
-            self.status_line(seg.index, n_segs,
-                             f"sine {f:g} Hz level {target:g} {units}: drive {vpp:.4g} Vpp -> "
-                             f"{level:.4g} {units} ({ctl.error_db(level):+.2f} dB)"
-                             + (" ok" if ok else ""))
-            if level > 0:
-                gain_guess[f] = level / vpp
-            if ok:
-                break
-        self.event("level", f"segment {seg.index}: {level:.4g} {units} at {vpp:.4g} Vpp "
-                            f"({ctl.error_db(level):+.2f} dB) after {ctl.iterations} step(s)")
-        # settle at level, then the recorded dwell of whole cycles
-        settle = int(round(seg.settle_s * self.fs))
-        n_dwell = int(round(max(1, round(seg.duration_s * f)) * per))
-        start = max(self.effective_counter(), (self.ring.end or 0)) + settle
-        self.writer.begin_segment(seg.index, "sine", frequency_hz=f, target_level=target,
-                                  level_units=units, sample=start)
-        self.status_line(seg.index, n_segs, f"sine {f:g} Hz recording a {n_dwell / self.fs:.3g} s "
-                                            f"dwell after {seg.settle_s:g} s settling")
-        self.wait_counter(start + n_dwell)
-        m0 = start + n_dwell - whole_cycles(min(n_dwell, self.ring.cap // 2), self.fs, f, 1)
-        x = self.ring.window(m0, start + n_dwell, control)
-        achieved, _ = tone(x, self.fs, f) if x is not None else (math.nan, 0)
-        d = self.ring.window(m0, start + n_dwell, "drive") if "drive" in self.labels else None
-        drive_pk = tone(d, self.fs, f)[0] if d is not None else math.nan
-        self.writer.end_segment(achieved_level=achieved, sample=start + n_dwell - 1)
-        err = db(achieved / target) if achieved > 0 else -math.inf
-        self.event("segment_end", f"segment {seg.index}: sine {f:g} Hz, drive {vpp:.4g} Vpp "
-                                  f"({drive_pk:.4g} V peak measured), achieved {achieved:.4g} "
-                                  f"{units} ({err:+.2f} dB)")
-        if abs(err) > ctl.tolerance_db:
-            self.event("warning", f"segment {seg.index}: dwell level {err:+.2f} dB off target")
-        self.results.append(SegmentResult(seg.index, "sine", f, target, achieved, vpp, start,
-                                          start + n_dwell - 1))
-        self.status_line(seg.index, n_segs,
-                         f"sine {f:g} Hz dwell {n_dwell / self.fs:.3g} s: target {target:g} {units}, "
-                         f"achieved {achieved:.4g} {units} ({err:+.2f} dB), drive {vpp:.4g} Vpp")
-
-    def _sweep(self, seg, n_segs):
-        plan, g = self.plan, self.rig.generator
-        f0, f1, T = seg.frequency_hz, seg.stop_hz, seg.duration_s
-        target, control, units = seg.level, plan.control_channel, seg.level_units
-        # start: level control at the start frequency, as for a dwell
-        per = self.fs / f0
-        n_meas = whole_cycles(int(max(0.1 * self.fs, 2 * per)) + int(per), self.fs, f0, 2)
-        ctl = SineLevelController(target, self.max_drive_vpp, initial_vpp=0.05)
-        self.drive_on(lambda a: g.configure_sine(f0, a), ctl.propose())
-        while True:
-            vpp = self.ramp_to(ctl.propose())
-            level, _ = self._measure_sine(f0, n_meas, int(max(0.1 * self.fs, 3 * per)), control)
-            if ctl.update(vpp, level):
-                break
-        tracker = SweepTracker(target, self.max_drive_vpp, initial_vpp=vpp)
-        start = self.effective_counter()
-        n_total = int(round(T * self.fs))
-        self.writer.begin_segment(seg.index, "sweep", frequency_hz=f0, target_level=target,
-                                  level_units=units, sample=start)
-        self.status_line(seg.index, n_segs, f"sweep {f0:g} -> {f1:g} Hz in {T:.1f} s at "
-                                            f"{target:g} {units} (drive {vpp:.4g} Vpp)")
-        tick = self.block
-        c = start
-        clipped_once = False
-        last_print = start
-        while c < start + n_total:
-            # The step takes effect where the stream will be when it lands
-            # (effective_counter), which may be ahead of the block last waited
-            # for: scheduling by that sample keeps the drive on the sweep's
-            # law instead of lagging it by the acquisition's lead.
-            t = min(max(c, self.effective_counter()) - start, n_total) / self.fs
-            f = f0 * (f1 / f0) ** (t / T)
-            self.gen(lambda: setattr(g, "frequency", f))
-            c_next = c + tick
-            self.wait_counter(c_next)
-            n_win = whole_cycles(max(tick, int(2 * self.fs / f)) + 1, self.fs, f, 1)
-            x = self.ring.window(c_next - n_win, c_next, control)
-            if x is not None and c_next - n_win >= start:
-                level, _ = tone(x, self.fs, f)
-                new = tracker.update(level)
-                if abs(new - self.drive_vpp) > 1e-4:
-                    self.set_amplitude(new)
-                if tracker.clipping and not clipped_once:
-                    clipped_once = True
-                    self.event("warning", f"segment {seg.index}: drive at its limit "
-                                          f"{self.max_drive_vpp:g} Vpp near {f:.1f} Hz; level "
-                                          f"{level:.4g} {units} below target")
-            if c_next - last_print >= 2.0 * self.fs:
-                last_print = c_next
-                self.status_line(seg.index, n_segs, f"sweep at {f:7.2f} Hz: level "
-                                 f"{tracker.level:.4g} {units} (target {target:g}), drive "
-                                 f"{self.drive_vpp:.4g} Vpp")
-            c = c_next
-        self.writer.end_segment(achieved_level=tracker.level, sample=start + n_total - 1)
-        self.results.append(SegmentResult(seg.index, "sweep", f0, target, tracker.level,
-                                          self.drive_vpp, start, start + n_total - 1))
-        self.event("segment_end", f"segment {seg.index}: sweep {f0:g} -> {f1:g} Hz done")
-
-    def _random(self, seg, n_segs):
-        plan, g = self.plan, self.rig.generator
-        lo, hi = seg.band_hz
-        target, control, units = seg.level, plan.control_channel, seg.level_units
-        ctl = SineLevelController(target, self.max_drive_vpp, initial_vpp=0.1, max_iterations=12)
-        self.drive_on(lambda a: g.configure_noise(hi, a), ctl.propose())
-        n_meas = int(max(1.0 * self.fs, 20 * self.fs / lo))
-        from scipy.signal import butter, sosfiltfilt
-        sos = butter(2, [lo / (self.fs / 2), min(0.99, hi / (self.fs / 2))], btype="band", output="sos")
-        while True:
-            vpp = self.ramp_to(ctl.propose())
-            c = self.effective_counter() + int(0.2 * self.fs)
-            self.wait_counter(c + n_meas)
-            x = self.ring.window(c, c + n_meas, control)
-            level = rms(sosfiltfilt(sos, x))
-            ok = ctl.update(vpp, level)
-            self.status_line(seg.index, n_segs, f"random {lo:g}-{hi:g} Hz level {target:g} {units}:"
-                             f" drive {vpp:.4g} Vpp -> {level:.4g} ({ctl.error_db(level):+.2f} dB)")
-            if ok:
-                break
-        start = self.effective_counter()
-        n = int(round(seg.duration_s * self.fs))
-        self.writer.begin_segment(seg.index, "random", target_level=target, level_units=units,
-                                  sample=start)
-        self.wait_counter(start + n)
-        x = self.ring.window(start, start + n, control)
-        achieved = rms(sosfiltfilt(sos, x)) if x is not None else math.nan
-        self.writer.end_segment(achieved_level=achieved, sample=start + n - 1)
-        self.results.append(SegmentResult(seg.index, "random", math.nan, target, achieved, vpp,
-                                          start, start + n - 1))
-        self.status_line(seg.index, n_segs, f"random {seg.duration_s:g} s: achieved {achieved:.4g} "
-                                            f"{units} (target {target:g})")

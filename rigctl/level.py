@@ -16,11 +16,14 @@ Sweep (:class:`SweepTracker`)
     A tracking estimate of the control channel's amplitude at the current
     sweep frequency (single-bin DFT over the last whole cycles, at least
     one block), and a slow correction of the drive towards the target
-    (at most ±1 dB per update), clipped to the drive limit; the tracker
-    reports when it is clipping.
+    (at most ±0.5 dB per update, ``max_step_db``), clipped to the drive
+    limit; the tracker reports when it is clipping.
 
 Random (:class:`RmsLevelController`)
-    As the sine controller, with the RMS of the control channel as level.
+    As the sine controller (same iteration, same ±0.5 dB tolerance), the
+    level being the RMS of the control channel band-passed to the
+    excitation band (:meth:`RmsLevelController.level_of`): the drive's
+    out-of-band noise and the shaker's harmonics do not count.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ import math
 import numpy as np
 
 __all__ = ["tone", "db", "LevelNotReachable", "SineLevelController", "RmsLevelController",
-           "SweepTracker", "TOLERANCE_DB", "MIN_DRIVE_VPP"]
+           "SweepTracker", "TOLERANCE_DB", "MIN_DRIVE_VPP", "rms", "whole_cycles"]
 
 #: Allowed deviation of the achieved level from the target [dB].
 TOLERANCE_DB = 0.5
@@ -138,7 +141,6 @@ class SineLevelController:
         self.drive = new
         return False
 
-
     def _next(self, drive, level):
         """Secant step in log-log, regula falsi once the target is bracketed."""
         if not level > 0 or not math.isfinite(level):
@@ -166,7 +168,25 @@ class SineLevelController:
 
 
 class RmsLevelController(SineLevelController):
-    """Same iteration, the level being an RMS value (random excitation)."""
+    """Same iteration, the level being the band-passed RMS (random excitation)."""
+
+    def __init__(self, target: float, max_drive_vpp: float, *, band_hz: tuple[float, float],
+                 fs: float, initial_vpp: float, tolerance_db: float = TOLERANCE_DB,
+                 max_iterations: int = 12):
+        super().__init__(target, max_drive_vpp, initial_vpp=initial_vpp,
+                         tolerance_db=tolerance_db, max_iterations=max_iterations)
+        from scipy.signal import butter
+
+        lo, hi = band_hz
+        nyq = fs / 2
+        # 2nd-order band-pass run forwards and backwards (no phase, 4th-order skirts)
+        self._sos = butter(2, [lo / nyq, min(0.99, hi / nyq)], btype="band", output="sos")
+
+    def level_of(self, x) -> float:
+        """RMS of ``x`` band-passed to the excitation band."""
+        from scipy.signal import sosfiltfilt
+
+        return rms(sosfiltfilt(self._sos, np.asarray(x, dtype=np.float64)))
 
 
 class SweepTracker:

@@ -47,13 +47,15 @@ import signal
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Any, Callable
 
 import numpy as np
 
 __all__ = ["EXIT", "EXIT_OK", "EXIT_USAGE", "EXIT_LIMIT", "EXIT_FAULT", "EXIT_LEVEL",
            "EXIT_STREAM", "EXIT_INTERRUPT", "EXIT_INTERNAL", "Trip", "Watchdog", "Shutdown",
            "LIMIT_RAMP_S", "INTERRUPT_RAMP_S", "SIGNAL_RAMP_S", "SIGNAL_STATUS", "EXIT_HANGUP",
-           "EXIT_TERMINATED", "Step", "stall_deadline_s", "DRIVE_OFF_DEADLINE_S"]
+           "EXIT_TERMINATED", "Step", "stall_deadline_s", "DRIVE_OFF_DEADLINE_S", "ramp",
+           "MIN_AMPLITUDE_VPP"]
 
 EXIT_OK = 0
 EXIT_INTERNAL = 1
@@ -101,8 +103,26 @@ def stall_deadline_s(block: int, fs: float) -> float:
     but at least ``STALL_MIN_S`` (scheduling jitter on a busy PC must not
     stop a healthy run)."""
     return max(3.0 * block / fs, STALL_MIN_S)
-#: Ramp steps.
+
+
+#: Ramp steps of a shutdown.
 RAMP_STEPS = 8
+#: The generator's smallest amplitude [Vpp]: a ramp never commands less.
+MIN_AMPLITUDE_VPP = 1e-3
+
+
+def ramp(set_amplitude: Callable[[float], object], a0: float, a1: float, steps: int,
+         pause: Callable[[], object], *, pause_after_last: bool = True) -> None:
+    """Change a drive amplitude from ``a0`` to ``a1`` in ``steps`` equal steps
+    (the first one step away from ``a0``, the last ``a1``), never below
+    ``MIN_AMPLITUDE_VPP``, with ``pause()`` after each step (after the last
+    only if ``pause_after_last``).  The one ramp of ``rigctl run`` (paced by
+    blocks), the shutdown (paced by time) and ``rigctl check``: switching a
+    drive on or off mid-cycle is a shock."""
+    for k in range(1, steps + 1):
+        set_amplitude(max(MIN_AMPLITUDE_VPP, a0 + (a1 - a0) * k / steps))
+        if k < steps or pause_after_last:
+            pause()
 
 #: Channel -> (limit attribute, description, unit)
 MONITORED = {
@@ -237,6 +257,7 @@ class Shutdown:
             else:
                 self.later.append(t)
         if not first:
+            assert self.trip is not None     # set by the first caller, never cleared
             return self.trip
         self.log(f"{kind}: {message}")
         n0 = len(self.steps)
@@ -257,13 +278,13 @@ class Shutdown:
     def _on_driver(self, driver, method: str):
         """``driver.<method>()`` on its own connection, if free, with a short
         timeout.  Returns an error text, or None when done."""
-        if getattr(driver, "_stale", False):
+        if getattr(driver, "stale", False):
             return "not tried: its last transaction timed out or was garbled"
         lock = getattr(driver, "_lock", None)
         if lock is not None and not lock.acquire(timeout=LOCK_WAIT_S):
             return "not tried: another thread waits on it for a reply"
         try:
-            adapter = getattr(driver, "adapter", None)
+            adapter: Any = getattr(driver, "adapter", None)
             old = getattr(adapter, "timeout_s", None)
             try:
                 if old is not None:
@@ -320,12 +341,15 @@ class Shutdown:
             a0 = float(self.drive_vpp())
         except Exception:
             return
-        if not (math.isfinite(a0) and a0 > 2e-3) or getattr(gen, "_stale", False):
+        if not (math.isfinite(a0) and a0 > 2e-3) or getattr(gen, "stale", False):
             return
+
+        def set_amplitude(vpp: float) -> None:
+            gen.amplitude = vpp
         try:
-            for k in range(1, RAMP_STEPS):
-                gen.amplitude = max(1e-3, a0 * (1.0 - k / RAMP_STEPS))
-                time.sleep(ramp_s / RAMP_STEPS)
+            # down to a0 / RAMP_STEPS: output off is the ramp's last step
+            ramp(set_amplitude, a0, a0 / RAMP_STEPS, RAMP_STEPS - 1,
+                 lambda: time.sleep(ramp_s / RAMP_STEPS))
             self._record(Step("ramp down", True, time.monotonic()))
         except Exception as exc:   # the ramp is a courtesy; output off is what matters
             self._record(Step("ramp down", False, time.monotonic(), "", str(exc)))

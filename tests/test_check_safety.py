@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rigctl.engine import Conditioner, limit_view
-from rigctl.rig_setup import AC_CORNER_HZ, DEFAULT_SENSORS
+from rigctl.acquisition import Conditioner, limit_view
 from rigctl.drivers.digitizer import DataBlock
+from rigctl.rig_setup import AC_CORNER_HZ, DEFAULT_SENSORS
 
 BIN = Path(sys.executable).parent
 RIGCTL = str(BIN / "rigctl")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from rigctl.engine import Conditioner
+from rigctl.acquisition import Conditioner
 from rigctl.level import LevelNotReachable, SineLevelController, SweepTracker, tone
 from rigctl.rig_setup import DEFAULT_SENSORS
 

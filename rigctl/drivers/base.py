@@ -72,6 +72,12 @@ class Instrument:
         return self.adapter.resource
 
     @property
+    def stale(self) -> bool:
+        """The last transaction timed out or was garbled (the next one
+        resynchronises first): a shutdown does not wait on this connection."""
+        return self._stale
+
+    @property
     def timeout_s(self) -> float:
         return self.adapter.timeout_s
 
