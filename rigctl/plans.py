@@ -1,7 +1,10 @@
 """Test plans: what to excite, at which levels, for how long, within which limits.
 
-A plan is one of three kinds, each a dataclass: :class:`SteppedSine`,
-:class:`Sweep`, :class:`Random`.  :func:`load_plan` makes one from a
+A plan is of one kind, each a dataclass subclassing :class:`PlanBase` and
+registered by :func:`plan_kind`: built in are :class:`SteppedSine`,
+:class:`Sweep`, :class:`Random`; a module of :mod:`rigctl.procedures` may
+register another kind together with the procedure of its segments (see
+"Adding a plan kind" in the README).  :func:`load_plan` makes one from a
 built-in name (``stepped-sine``, ``sweep``, ``random``) or a TOML file,
 applies overrides (from command-line options) and validates it ENTIRELY
 before anything drives the shaker: every problem is a :class:`PlanError`
@@ -73,16 +76,20 @@ random plan; ``None`` values are ignored.  Setting ``cycles`` clears
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
-import tomllib
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Union
+from typing import ClassVar, TypeVar
 
-__all__ = ["PlanError", "Limits", "Instruments", "SteppedSine", "Sweep", "Random", "Plan",
-           "PlannedSegment", "BUILTIN", "builtin_plan", "load_plan", "plan_from_dict",
-           "add_plan_arguments", "overrides_from_args", "LEVEL_UNITS", "NYQUIST_FRACTION",
-           "RANDOM_CREST_FACTOR"]
+import tomllib
+
+__all__ = ["PlanError", "Limits", "Instruments", "PlanBase", "SteppedSine", "Sweep", "Random",
+           "Plan", "PlannedSegment", "BUILTIN", "KINDS", "plan_kind", "plan_kinds",
+           "builtin_plan", "load_plan", "plan_from_dict", "add_plan_arguments",
+           "overrides_from_args", "LEVEL_UNITS", "NYQUIST_FRACTION", "RANDOM_CREST_FACTOR",
+           "check_frequency", "check_positive"]
 
 #: Highest excitation frequency as a fraction of the sample rate (the digitizer's pass band).
 NYQUIST_FRACTION = 0.45
@@ -125,7 +132,12 @@ class Instruments:
 
 
 @dataclass(kw_only=True)
-class _PlanBase:
+class PlanBase:
+    """What every plan kind has; a kind adds its keys (dataclass fields: their
+    annotation, ``str``, ``float``, ``int``, ``list[float]``, ``tuple[float,
+    float]``, optionally ``| None``, says how a TOML value is read) and
+    implements :meth:`segments` and :meth:`check_kind`."""
+
     name: str = ""
     description: str = ""
     sample_rate_hz: float = 10240.0
@@ -136,7 +148,10 @@ class _PlanBase:
     limits: Limits = field(default_factory=Limits)
     instruments: Instruments = field(default_factory=Instruments)
 
-    kind = ""
+    #: the ``kind`` of the TOML file; the registry key
+    kind: ClassVar[str] = ""
+    #: the key holding the levels (``--levels`` sets it), checked against the limits
+    levels_key: ClassVar[str] = "levels"
 
     def to_dict(self) -> dict:
         """JSON-able dict with ``kind`` first; :func:`plan_from_dict` reads it back."""
@@ -144,20 +159,59 @@ class _PlanBase:
         d.update(dataclasses.asdict(self))
         return d
 
-    def validate(self, *, simulated: bool = False, source: str | None = None) -> "_PlanBase":
+    def validate(self, *, simulated: bool = False, source: str | None = None) -> "PlanBase":
         _validate(self, simulated=simulated, source=source)
         return self
 
     def segments(self) -> list["PlannedSegment"]:
         raise NotImplementedError
 
+    def check_kind(self, source: str | None) -> float:
+        """Check this kind's own keys (raise :class:`PlanError` naming the key);
+        return the lowest excitation frequency [Hz] the levels are checked at."""
+        raise NotImplementedError
+
+    def level_peak(self, level: float) -> tuple[float, str]:
+        """(peak of the control channel at ``level``, how that was reckoned)."""
+        return level, f"{level:g}"
+
+    def displacement_peak(self, level: float, f_low: float) -> tuple[float, str]:
+        """(peak displacement an acceleration ``level`` implies, what it is)."""
+        return level / (2 * math.pi * f_low) ** 2, "displacement amplitude"
+
     def total_duration_s(self) -> float:
         """Planned drive time, settling and rests included [s]."""
         return sum(s.settle_s + s.duration_s + s.rest_s for s in self.segments())
 
 
+P = TypeVar("P", bound=type[PlanBase])
+
+#: plan kind -> its class (see :func:`plan_kind`, :func:`plan_kinds`)
+KINDS: dict[str, type[PlanBase]] = {}
+
+
+def plan_kind(cls: P) -> P:
+    """Class decorator: register a plan kind under ``cls.kind``."""
+    if not cls.kind:
+        raise ValueError(f"{cls.__name__}.kind is empty")
+    have = KINDS.get(cls.kind)
+    if have is not None and have is not cls and have.__qualname__ != cls.__qualname__:
+        raise ValueError(f"plan kind {cls.kind!r} is already {have.__module__}.{have.__name__}")
+    KINDS[cls.kind] = cls
+    return cls
+
+
+def plan_kinds() -> dict[str, type[PlanBase]]:
+    """Every plan kind: the built-in ones and those the modules of
+    :mod:`rigctl.procedures` register (imported here by name: a plug-in
+    scan, so that a new kind is one new file there)."""
+    importlib.import_module("rigctl.procedures")
+    return KINDS
+
+
+@plan_kind
 @dataclass(kw_only=True)
-class SteppedSine(_PlanBase):
+class SteppedSine(PlanBase):
     """Sine dwells at every frequency x level (the paper's test, section II)."""
 
     frequencies_hz: list[float] = field(default_factory=list)
@@ -170,7 +224,28 @@ class SteppedSine(_PlanBase):
     kind = "stepped-sine"
 
     def dwell_for(self, frequency_hz: float) -> float:
-        return self.cycles / frequency_hz if self.cycles else float(self.dwell_s)
+        if self.cycles:
+            return self.cycles / frequency_hz
+        assert self.dwell_s is not None       # validated: exactly one of the two
+        return float(self.dwell_s)
+
+    def check_kind(self, source):
+        fs = self.sample_rate_hz
+        if not self.frequencies_hz:
+            raise PlanError("frequencies_hz is empty: expected at least one frequency", source)
+        for i, f in enumerate(self.frequencies_hz):
+            check_frequency(f"frequencies_hz[{i}]", f, fs, source)
+        if (self.dwell_s is None) == (self.cycles is None):
+            raise PlanError(f"give exactly one of dwell_s and cycles (dwell_s = {self.dwell_s!r}, "
+                            f"cycles = {self.cycles!r})", source)
+        if self.dwell_s is not None:
+            check_positive("dwell_s", self.dwell_s, source=source)
+        elif self.cycles is not None and self.cycles < 1:
+            raise PlanError(f"cycles = {self.cycles!r}: expected a whole number >= 1", source)
+        check_positive("settle_s", self.settle_s, allow_zero=True, source=source)
+        if self.order not in ("frequency", "level"):
+            raise PlanError(f"order = {self.order!r}: expected 'frequency' or 'level'", source)
+        return min(self.frequencies_hz)
 
     def segments(self):
         if self.order == "level":
@@ -182,8 +257,9 @@ class SteppedSine(_PlanBase):
                 for i, (f, a) in enumerate(combos)]
 
 
+@plan_kind
 @dataclass(kw_only=True)
-class Sweep(_PlanBase):
+class Sweep(PlanBase):
     """Logarithmic sine sweeps at several levels (the paper's Fig. 2)."""
 
     start_hz: float = 20.0
@@ -198,6 +274,21 @@ class Sweep(_PlanBase):
         """Time of one sweep in one direction [s]."""
         return 60.0 * math.log2(self.stop_hz / self.start_hz) / self.octaves_per_minute
 
+    def check_kind(self, source):
+        fs = self.sample_rate_hz
+        check_frequency("start_hz", self.start_hz, fs, source)
+        check_frequency("stop_hz", self.stop_hz, fs, source)
+        if not self.start_hz < self.stop_hz:
+            raise PlanError(f"start_hz = {self.start_hz!r} must be below stop_hz = "
+                            f"{self.stop_hz!r} (direction sets up or down)", source)
+        r = self.octaves_per_minute
+        if not (math.isfinite(r) and 0 < r <= 60):
+            raise PlanError(f"octaves_per_minute = {r!r}: expected 0 < rate <= 60", source)
+        if self.direction not in ("up", "down", "up-down"):
+            raise PlanError(f"direction = {self.direction!r}: expected 'up', 'down' or "
+                            f"'up-down'", source)
+        return self.start_hz
+
     def segments(self):
         out = []
         dirs = {"up": ["up"], "down": ["down"], "up-down": ["up", "down"]}[self.direction]
@@ -209,8 +300,9 @@ class Sweep(_PlanBase):
         return out
 
 
+@plan_kind
 @dataclass(kw_only=True)
-class Random(_PlanBase):
+class Random(PlanBase):
     """Band-limited random excitation at several RMS levels (the paper's Table 4)."""
 
     band_hz: tuple[float, float] = (10.0, 400.0)
@@ -218,6 +310,27 @@ class Random(_PlanBase):
     duration_s: float = 20.0
 
     kind = "random"
+    levels_key = "levels_rms"
+
+    def check_kind(self, source):
+        fs = self.sample_rate_hz
+        lo, hi = self.band_hz
+        check_frequency("band_hz[0]", lo, fs, source)
+        check_frequency("band_hz[1]", hi, fs, source)
+        if not lo < hi:
+            raise PlanError(f"band_hz = [{lo!r}, {hi!r}]: expected low < high", source)
+        check_positive("duration_s", self.duration_s, source=source)
+        return lo
+
+    def level_peak(self, level):
+        peak = level * RANDOM_CREST_FACTOR
+        return peak, f"{RANDOM_CREST_FACTOR:g} x RMS = {peak:g}"
+
+    def displacement_peak(self, level, f_low):
+        lo, hi = self.band_hz
+        # Flat acceleration spectrum over [lo, hi]: x_rms^2 = a^2/(hi-lo) * int f^-4 df / (2 pi)^4
+        x_rms = level / (2 * math.pi) ** 2 * math.sqrt((lo ** -3 - hi ** -3) / (3.0 * (hi - lo)))
+        return RANDOM_CREST_FACTOR * x_rms, f"{RANDOM_CREST_FACTOR:g} x RMS displacement"
 
     def segments(self):
         return [PlannedSegment(i, "random", math.nan, float(a), self.level_units + "_rms", 0.0,
@@ -226,8 +339,8 @@ class Random(_PlanBase):
                 for i, a in enumerate(self.levels_rms)]
 
 
-Plan = Union[SteppedSine, Sweep, Random]
-KINDS = {"stepped-sine": SteppedSine, "sweep": Sweep, "random": Random}
+#: any plan (every kind is a PlanBase)
+Plan = PlanBase
 
 
 @dataclass
@@ -317,26 +430,25 @@ def _text_value(key, value):
 
 
 def _coerce(cls, key, value, prefix=""):
-    """Convert a TOML/override value for field ``key`` of ``cls``."""
+    """Convert a TOML/override value for field ``key`` of ``cls``, as its
+    annotation says."""
     full = prefix + key
-    if cls in (Limits,):
-        return _number(full, value)
-    if cls is Instruments:
+    hint = typing.get_type_hints(cls)[key]
+    args = typing.get_args(hint)
+    if type(None) in args:                      # X | None
+        if value is None:
+            return None
+        hint = next(a for a in args if a is not type(None))
+    if hint is str:
         return _text_value(full, value)
-    if key in ("name", "description", "level_units", "control_channel", "direction", "order"):
-        return _text_value(full, value)
-    if key in ("frequencies_hz", "levels", "levels_rms"):
+    if hint == list[float]:
         return _number_list(full, value)
-    if key == "band_hz":
+    if hint == tuple[float, float]:
         vals = _number_list(full, value)
         if len(vals) != 2:
             raise PlanError(f"{full} = {value!r}: expected [low, high] in Hz")
         return (vals[0], vals[1])
-    if key == "cycles":
-        return None if value is None else _number(full, value, integer=True)
-    if key == "dwell_s" and value is None:
-        return None
-    return _number(full, value)
+    return _number(full, value, integer=hint is int)
 
 
 def _apply(plan, items: dict, source=None, *, from_file=True):
@@ -359,8 +471,8 @@ def _apply(plan, items: dict, source=None, *, from_file=True):
             if table in ("limits", "instruments"):
                 _apply_table(plan, table, {sub: value}, source)
                 continue
-        if key == "levels" and isinstance(plan, Random) and not from_file:
-            key = "levels_rms"
+        if key == "levels" and not from_file:
+            key = plan.levels_key
         if key not in top:
             hint = _hint(plan, key)
             raise PlanError(f"unknown key {key!r} for a {plan.kind} plan{hint}", source)
@@ -393,7 +505,7 @@ def _apply_table(plan, table, values, source):
 
 def _hint(plan, key):
     names = [k for k in _fields(type(plan)) if k not in ("limits", "instruments")]
-    for kind, cls in KINDS.items():
+    for kind, cls in plan_kinds().items():
         if cls is not type(plan) and key in _fields(cls):
             return f" (it is a {kind} key); {plan.kind} keys are {', '.join(names)}"
     return f"; {plan.kind} keys are {', '.join(names)}, and the tables [limits], [instruments]"
@@ -412,12 +524,13 @@ def plan_from_dict(d: dict, source=None) -> Plan:
         if kind is not None and kind != plan.kind:
             raise PlanError(f"kind = {kind!r} contradicts base = {base!r} (a {plan.kind} plan)", source)
     else:
+        kinds = plan_kinds()
         if kind is None:
-            raise PlanError(f"missing key 'kind': expected one of {', '.join(KINDS)} "
+            raise PlanError(f"missing key 'kind': expected one of {', '.join(kinds)} "
                             f"(or 'base' naming a built-in plan)", source)
-        if kind not in KINDS:
-            raise PlanError(f"kind = {kind!r}: expected one of {', '.join(KINDS)}", source)
-        plan = KINDS[kind]()
+        if not isinstance(kind, str) or kind not in kinds:
+            raise PlanError(f"kind = {kind!r}: expected one of {', '.join(kinds)}", source)
+        plan = kinds[kind]()
         if source:
             plan.name = Path(str(source)).stem
     _apply(plan, d, source)
@@ -461,14 +574,14 @@ def load_plan(name_or_path, overrides: dict | None = None, *, simulated: bool = 
 
 # ---------------------------------------------------------------- validation
 
-def _positive(key, value, *, allow_zero=False, source=None):
+def check_positive(key, value, *, allow_zero=False, source=None):
     ok = math.isfinite(value) and (value >= 0 if allow_zero else value > 0)
     if not ok:
         raise PlanError(f"{key} = {value!r}: expected a finite number {'>= 0' if allow_zero else '> 0'}",
                         source)
 
 
-def _frequency(key, f, fs, source):
+def check_frequency(key, f, fs, source):
     fmax = NYQUIST_FRACTION * fs
     if not (math.isfinite(f) and 0 < f <= fmax):
         raise PlanError(f"{key} = {f!r} Hz: expected 0 < f <= {fmax:g} Hz "
@@ -476,11 +589,13 @@ def _frequency(key, f, fs, source):
 
 
 def _validate(plan, *, simulated=False, source=None):
+    if not isinstance(plan, PlanBase):
+        raise PlanError(f"not a plan: {type(plan).__name__}", source)
     fs = plan.sample_rate_hz
     if not (math.isfinite(fs) and 0 < fs <= MAX_SAMPLE_RATE_HZ):
         raise PlanError(f"sample_rate_hz = {fs!r}: expected 0 < rate <= {MAX_SAMPLE_RATE_HZ:g} Hz", source)
-    _positive("arm_length_m", plan.arm_length_m, source=source)
-    _positive("rest_s", plan.rest_s, allow_zero=True, source=source)
+    check_positive("arm_length_m", plan.arm_length_m, source=source)
+    check_positive("rest_s", plan.rest_s, allow_zero=True, source=source)
     units = _UNIT_ALIASES.get(plan.level_units.strip().lower(), plan.level_units)
     if units not in LEVEL_UNITS:
         raise PlanError(f"level_units = {plan.level_units!r}: expected 'N' (tip force) or "
@@ -494,55 +609,15 @@ def _validate(plan, *, simulated=False, source=None):
                         f"level_units {units!r}: expected {want!r}", source)
     lim = plan.limits
     for f in dataclasses.fields(Limits):
-        _positive(f"limits.{f.name}", getattr(lim, f.name), source=source)
+        check_positive(f"limits.{f.name}", getattr(lim, f.name), source=source)
 
-    if isinstance(plan, SteppedSine):
-        if not plan.frequencies_hz:
-            raise PlanError("frequencies_hz is empty: expected at least one frequency", source)
-        for i, f in enumerate(plan.frequencies_hz):
-            _frequency(f"frequencies_hz[{i}]", f, fs, source)
-        levels, key = plan.levels, "levels"
-        if (plan.dwell_s is None) == (plan.cycles is None):
-            raise PlanError(f"give exactly one of dwell_s and cycles (dwell_s = {plan.dwell_s!r}, "
-                            f"cycles = {plan.cycles!r})", source)
-        if plan.dwell_s is not None:
-            _positive("dwell_s", plan.dwell_s, source=source)
-        else:
-            if plan.cycles < 1:
-                raise PlanError(f"cycles = {plan.cycles!r}: expected a whole number >= 1", source)
-        _positive("settle_s", plan.settle_s, allow_zero=True, source=source)
-        if plan.order not in ("frequency", "level"):
-            raise PlanError(f"order = {plan.order!r}: expected 'frequency' or 'level'", source)
-        f_low = min(plan.frequencies_hz)
-    elif isinstance(plan, Sweep):
-        _frequency("start_hz", plan.start_hz, fs, source)
-        _frequency("stop_hz", plan.stop_hz, fs, source)
-        if not plan.start_hz < plan.stop_hz:
-            raise PlanError(f"start_hz = {plan.start_hz!r} must be below stop_hz = {plan.stop_hz!r} "
-                            f"(direction sets up or down)", source)
-        r = plan.octaves_per_minute
-        if not (math.isfinite(r) and 0 < r <= 60):
-            raise PlanError(f"octaves_per_minute = {r!r}: expected 0 < rate <= 60", source)
-        if plan.direction not in ("up", "down", "up-down"):
-            raise PlanError(f"direction = {plan.direction!r}: expected 'up', 'down' or 'up-down'", source)
-        levels, key = plan.levels, "levels"
-        f_low = plan.start_hz
-    elif isinstance(plan, Random):
-        lo, hi = plan.band_hz
-        _frequency("band_hz[0]", lo, fs, source)
-        _frequency("band_hz[1]", hi, fs, source)
-        if not lo < hi:
-            raise PlanError(f"band_hz = [{lo!r}, {hi!r}]: expected low < high", source)
-        _positive("duration_s", plan.duration_s, source=source)
-        levels, key = plan.levels_rms, "levels_rms"
-        f_low = lo
-    else:  # pragma: no cover
-        raise PlanError(f"not a plan: {type(plan).__name__}", source)
-
+    f_low = plan.check_kind(source)
+    key = plan.levels_key
+    levels = getattr(plan, key)
     if not levels:
         raise PlanError(f"{key} is empty: expected at least one level", source)
     for i, a in enumerate(levels):
-        _positive(f"{key}[{i}]", a, source=source)
+        check_positive(f"{key}[{i}]", a, source=source)
         _check_level(plan, f"{key}[{i}]", a, units, f_low, source)
 
     if not simulated:
@@ -555,9 +630,7 @@ def _validate(plan, *, simulated=False, source=None):
 
 def _check_level(plan, key, a, units, f_low, source):
     lim = plan.limits
-    rnd = isinstance(plan, Random)
-    peak = a * RANDOM_CREST_FACTOR if rnd else a
-    what = f"{RANDOM_CREST_FACTOR:g} x RMS = {peak:g}" if rnd else f"{peak:g}"
+    peak, what = plan.level_peak(a)
     if units == "N":
         if peak > lim.force_n:
             raise PlanError(f"{key} = {a:g} N: peak force {what} N exceeds limits.force_n = "
@@ -566,13 +639,7 @@ def _check_level(plan, key, a, units, f_low, source):
     if peak > lim.peak_acceleration_m_s2:
         raise PlanError(f"{key} = {a:g} m/s^2: peak acceleration {what} m/s^2 exceeds "
                         f"limits.peak_acceleration_m_s2 = {lim.peak_acceleration_m_s2:g}", source)
-    if rnd:
-        lo, hi = plan.band_hz
-        # Flat acceleration spectrum over [lo, hi]: x_rms^2 = a^2/(hi-lo) * int f^-4 df / (2 pi)^4
-        x_rms = a / (2 * math.pi) ** 2 * math.sqrt((lo ** -3 - hi ** -3) / (3.0 * (hi - lo)))
-        x_peak, how = RANDOM_CREST_FACTOR * x_rms, f"{RANDOM_CREST_FACTOR:g} x RMS displacement"
-    else:
-        x_peak, how = a / (2 * math.pi * f_low) ** 2, "displacement amplitude"
+    x_peak, how = plan.displacement_peak(a, f_low)
     if x_peak > lim.stroke_m:
         raise PlanError(f"{key} = {a:g} m/s^2 at {f_low:g} Hz means a {how} of {x_peak * 1e3:.3g} mm, "
                         f"beyond limits.stroke_m = {lim.stroke_m * 1e3:g} mm", source)
