@@ -5,11 +5,9 @@ simulated rig like a built-in one."""
 
 from dataclasses import dataclass, field
 
-import h5py
-import numpy as np
 import pytest
+from sim_runs import run_on_sim, segments_with_samples
 
-from rigctl.cmd_run import execute
 from rigctl.level import SineLevelController, db, tone
 from rigctl.plans import (
     PlanBase,
@@ -22,9 +20,6 @@ from rigctl.plans import (
 )
 from rigctl.procedures import PROCEDURES, SegmentResult, procedure
 from rigctl.procedures.sine import control_sine
-from rigctl.rig_setup import Rig, sensors_from_sim_config
-from rigctl.safety import EXIT_OK
-from rigctl.sim.rig import SimOptions, SimulatedRig
 
 
 @plan_kind
@@ -97,37 +92,18 @@ def test_the_kind_is_registered_and_validated_like_a_built_in_one(tmp_path):
 
 
 def test_a_kind_defined_here_runs_through_the_engine_on_the_simulated_rig(tmp_path):
-    sim = SimulatedRig(fast=True, options=SimOptions())
-    sim.start()
-    rig = Rig(sim.resources(), sensors=sensors_from_sim_config(sim.config), sim=sim)
     plan = plan_from_dict({"kind": "tone-burst", "levels": [8.0, 20.0], "frequency_hz": 30.0,
                            "cycles": 15, "rest_s": 0.1})
     plan.validate(simulated=True)
-    out = tmp_path / "RUN.h5"
-    lines: list[str] = []
-    try:
-        status, eng = execute(rig, plan, out, printer=lines.append, simulated=True)
-    finally:
-        rig.close()
-    assert status == EXIT_OK, (eng.shutdown.trip if eng else lines)
+    eng, lines = run_on_sim(plan, tmp_path / "RUN.h5")
     assert [r.kind for r in eng.results] == ["burst", "burst"]
     assert any("seg 2/2 burst 30 Hz: achieved" in s for s in lines)
-    with h5py.File(out, "r") as f:
-        g = f["runs/run001"]
-        assert bool(g.attrs["complete"])
-        segs = [s for s in g["segments"][:] if s["kind"].decode() == "burst"]
-        force = g["channels/force"][:]
-        counter = g["sample_counter"][:].astype(np.int64)
-        fs = float(g.attrs["sample_rate_hz"])
-    assert [int(s["index"]) for s in segs] == [0, 1]
-    for s, want in zip(segs, [8.0, 20.0]):
+    fs, segs = segments_with_samples(tmp_path / "RUN.h5", "burst", "force")
+    assert [int(s["index"]) for s, _ in segs] == [0, 1]
+    for (s, force), want in zip(segs, [8.0, 20.0]):
         # the level control reused from the sine kind holds the target within its 0.5 dB
         assert s["target_level"] == pytest.approx(want)
         assert abs(db(s["achieved_level"] / want)) <= 0.5
-        # and the recorded burst is 15 whole cycles of that level (from the file itself)
-        n = int(s["last_sample"]) - int(s["first_sample"]) + 1
-        assert n == round(15 * fs / 30.0)
-        i0 = int(np.searchsorted(counter, int(s["first_sample"])))
-        assert counter[i0] == s["first_sample"]
-        amp = tone(force[i0:i0 + n], fs, 30.0)[0]
-        assert amp == pytest.approx(float(s["achieved_level"]), rel=1e-3)
+        # and the recorded burst is 15 whole cycles at that level (from the file itself)
+        assert len(force) == round(15 * fs / 30.0)
+        assert tone(force, fs, 30.0)[0] == pytest.approx(float(s["achieved_level"]), rel=1e-3)

@@ -2,17 +2,13 @@
 brings the band-passed RMS of the control channel to each target, and the
 recorded segment's RMS, computed here from the file, holds it."""
 
-import h5py
 import numpy as np
 import pytest
 from scipy.signal import butter, sosfiltfilt
+from sim_runs import run_on_sim, segments_with_samples
 
-from rigctl.cmd_run import execute
 from rigctl.level import TOLERANCE_DB, RmsLevelController, db
 from rigctl.plans import load_plan
-from rigctl.rig_setup import Rig, sensors_from_sim_config
-from rigctl.safety import EXIT_OK
-from rigctl.sim.rig import SimOptions, SimulatedRig
 
 #: Allowed error of the recorded segment's RMS [dB]: the controller's
 #: ±0.5 dB, judged on a 1 s window whose RMS estimate scatters by about
@@ -32,33 +28,17 @@ def test_rms_level_controller_measures_the_band_passed_rms():
 
 
 def test_random_segments_reach_their_rms_targets(tmp_path):
-    sim = SimulatedRig(fast=True, options=SimOptions())
-    sim.start()
-    rig = Rig(sim.resources(), sensors=sensors_from_sim_config(sim.config), sim=sim)
     plan = load_plan("random", {"levels": [3.0, 8.0], "band_hz": [20.0, 200.0],
                                 "duration_s": 2.0, "rest_s": 0.1}, simulated=True)
-    out = tmp_path / "RUN.h5"
-    lines: list[str] = []
-    try:
-        status, eng = execute(rig, plan, out, printer=lines.append, simulated=True)
-    finally:
-        rig.close()
-    assert status == EXIT_OK, (eng.shutdown.trip if eng else lines)
-    with h5py.File(out, "r") as f:
-        g = f["runs/run001"]
-        segs = [s for s in g["segments"][:] if s["kind"].decode() == "random"]
-        acc = g["channels/acceleration"][:].astype(np.float64)
-        counter = g["sample_counter"][:].astype(np.int64)
-        fs = float(g.attrs["sample_rate_hz"])
-    assert [float(s["target_level"]) for s in segs] == [3.0, 8.0]
+    _, lines = run_on_sim(plan, tmp_path / "RUN.h5")
+    fs, segs = segments_with_samples(tmp_path / "RUN.h5", "random", "acceleration")
+    assert [float(s["target_level"]) for s, _ in segs] == [3.0, 8.0]
     sos = butter(2, [20.0 / (fs / 2), 200.0 / (fs / 2)], btype="band", output="sos")
-    for s in segs:
+    for s, acc in segs:
         target = float(s["target_level"])
-        i0 = int(np.searchsorted(counter, int(s["first_sample"])))
-        i1 = int(np.searchsorted(counter, int(s["last_sample"]))) + 1
-        x = sosfiltfilt(sos, acc[i0:i1])
+        x = sosfiltfilt(sos, acc)
         got = float(np.sqrt(np.mean((x - x.mean()) ** 2)))
-        assert i1 - i0 == round(2.0 * fs)
+        assert len(acc) == round(2.0 * fs)
         assert got == pytest.approx(float(s["achieved_level"]), rel=1e-3)
         assert abs(db(got / target)) <= RECORDED_TOL_DB, (got, target)
     # the level control converged on each level: its last status line says within 0.5 dB
