@@ -484,7 +484,7 @@ def _apply(plan, items: dict, source=None, *, from_file=True):
         if key == "level_units" and "control_channel" not in items:
             plan.control_channel = ""
         # A dwell is a time or a number of cycles: setting one replaces the other.
-        if key == "cycles" and value is not None:
+        if key == "cycles" and value is not None and "dwell_s" in top:
             plan.dwell_s = None
         elif key == "dwell_s" and value is not None and "cycles" in top:
             plan.cycles = None

@@ -3,6 +3,7 @@ procedure of its segments, registered by kind.  The kind here is defined
 ONLY in this test module, and runs through rigctl's engine on the
 simulated rig like a built-in one."""
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import pytest
@@ -67,6 +68,8 @@ def test_the_kind_is_registered_and_validated_like_a_built_in_one(tmp_path):
     assert PROCEDURES["burst"] is run_burst
     plan = plan_from_dict({"kind": "tone-burst", "levels": [10.0], "cycles": 6})
     assert isinstance(plan, ToneBurst) and plan.cycles == 6
+    # a stepped sine's cycles replace its dwell_s; a kind without dwell_s gains none
+    assert set(vars(plan)) == {f.name for f in dataclasses.fields(ToneBurst)}
     plan.validate(simulated=True)
     assert plan.control_channel == "force"            # the common keys work for it too
     with pytest.raises(PlanError, match=r"cycles = 0: expected a whole number >= 1"):
