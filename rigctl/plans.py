@@ -290,7 +290,7 @@ class Sweep(PlanBase):
         return self.start_hz
 
     def segments(self):
-        out = []
+        out: list[PlannedSegment] = []
         dirs = {"up": ["up"], "down": ["down"], "up-down": ["up", "down"]}[self.direction]
         for a in self.levels:
             for d in dirs:
