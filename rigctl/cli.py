@@ -24,11 +24,9 @@ import sys
 import threading
 from typing import Callable
 
+from .errors import UsageError
+
 COMMANDS: dict[str, tuple[str, Callable, Callable]] = {}
-
-
-class UsageError(Exception):
-    """A problem the user can fix: printed as one line, exit status 2."""
 
 
 def command(name: str, help: str, add_arguments: Callable[[argparse.ArgumentParser], None]):
@@ -95,7 +93,7 @@ def cmd_sim(args) -> int:
 # ---------------------------------------------------------------------------
 
 def _register_run_file_commands():
-    from . import cmd_export, cmd_info, cmd_monitor, cmd_recover
+    from .commands import export as cmd_export, info as cmd_info, monitor as cmd_monitor, recover as cmd_recover
     COMMANDS["info"] = ("describe a run file (also one being written or crashed)",
                         cmd_info.add_arguments, cmd_info.run)
     COMMANDS["export"] = ("export a run as UFF 58 time data or CSV",
@@ -163,7 +161,7 @@ if __name__ == "__main__":  # pragma: no cover
 # ---------------------------------------------------------------------------
 
 def _register_run_commands():
-    from . import cmd_check, cmd_run
+    from .commands import check as cmd_check, run as cmd_run
     COMMANDS["run"] = ("run a test plan on the rig (or --sim), streaming into a run file",
                        cmd_run.add_arguments, cmd_run.run)
     COMMANDS["check"] = ("pre-test check: identities, error queues, sensor bias and noise, loop check",

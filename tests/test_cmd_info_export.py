@@ -11,9 +11,9 @@ import pytest
 
 from identify.csvfile import read_csv
 from identify.runfile import ChannelSpec, read_run, write_run
-from rigctl import cmd_export, cmd_info
+from rigctl.commands import export as cmd_export, info as cmd_info
 from rigctl.blocks import Block
-from rigctl.cli import UsageError
+from rigctl.errors import UsageError
 from rigctl.stream import RunWriter
 
 FS = 2560.0

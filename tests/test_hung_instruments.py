@@ -16,7 +16,7 @@ import time
 import h5py
 import pytest
 
-from rigctl.cmd_run import execute
+from rigctl.commands.run import execute
 from rigctl.engine import MONITOR_PERIOD_S, POLL_TIMEOUT_S
 from rigctl.plans import load_plan
 from rigctl.rig_setup import Rig, sensors_from_sim_config

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rigctl import cmd_monitor
-from rigctl.cli import UsageError
-from rigctl.cmd_monitor import RunView, _Thinned, minmax_decimate
+from rigctl.commands import monitor as cmd_monitor
+from rigctl.errors import UsageError
+from rigctl.commands.monitor import RunView, _Thinned, minmax_decimate
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_stream_kill import LineReader, spawn_writer  # noqa: E402

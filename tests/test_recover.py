@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from identify.runfile import read_run
-from rigctl.cli import UsageError
-from rigctl.cmd_recover import recover
+from rigctl.errors import UsageError
+from rigctl.commands.recover import recover
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_stream_kill import LineReader, check_consistent, spawn_writer  # noqa: E402

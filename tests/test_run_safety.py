@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from rigctl.cmd_run import execute
+from rigctl.commands.run import execute
 from rigctl.plans import load_plan
 from rigctl.rig_setup import Rig, sensors_from_sim_config
 from rigctl.safety import EXIT_FAULT, EXIT_LIMIT, EXIT_OK, Watchdog

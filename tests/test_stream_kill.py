@@ -99,7 +99,7 @@ def check_consistent(path, fs):
 
 def test_kill_9_keeps_every_flushed_sample(tmp_path):
     from identify.runfile import read_run
-    from rigctl import cmd_info
+    from rigctl.commands import info as cmd_info
 
     fs = 10240.0
     for trial, run_s in enumerate((1.6, 2.3)):

@@ -65,7 +65,7 @@ def add_arguments(p) -> None:
 
 
 def _usage(msg):
-    from .cli import UsageError
+    from ..errors import UsageError
     return UsageError(msg)
 
 
@@ -155,7 +155,7 @@ class RunView:
     def _open(self):
         import h5py
 
-        from .cmd_info import choose_run
+        from .info import choose_run
 
         p = self.path
         if not p.exists():

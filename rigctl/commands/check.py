@@ -41,10 +41,10 @@ import time
 
 import numpy as np
 
-from .level import tone, whole_cycles
-from .plans import PlanError, load_plan
-from .drivers import RigError
-from .safety import (EXIT_FAULT, EXIT_OK, INTERRUPT_RAMP_S, SIGNAL_RAMP_S, SIGNAL_STATUS,
+from ..level import tone, whole_cycles
+from ..plans import PlanError, load_plan
+from ..drivers import RigError
+from ..safety import (EXIT_FAULT, EXIT_OK, INTERRUPT_RAMP_S, SIGNAL_RAMP_S, SIGNAL_STATUS,
                      Shutdown, Watchdog, stall_deadline_s)
 
 SENSORS = ("force", "displacement", "acceleration")
@@ -102,7 +102,7 @@ class _Stopper:
 
     def __call__(self, signum, frame):
         if signum == signal.SIGHUP:
-            from .engine import tolerate_lost_terminal
+            from ..engine import tolerate_lost_terminal
             tolerate_lost_terminal()
         if self.signum is not None:           # a second signal: off at once
             self.shutdown.make_safe(ramp_s=None)
@@ -171,8 +171,8 @@ def _acquire(dig, n, labels, fs, watchdog, on_block=None, stopper=None, block=No
 
 
 def run(args) -> int:
-    from .cli import UsageError
-    from .cmd_run import connect
+    from ..errors import UsageError
+    from .run import connect
 
     overrides = {}
     for item in args.instrument or []:
@@ -224,8 +224,8 @@ def run(args) -> int:
 
 
 def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
-    from .engine import Conditioner, limit_view
-    from .rig_setup import AC_CORNER_HZ, block_size_for
+    from ..engine import Conditioner, limit_view
+    from ..rig_setup import AC_CORNER_HZ, block_size_for
 
     stopper = stopper or _Stopper(rig)
 

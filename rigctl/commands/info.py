@@ -62,7 +62,7 @@ def add_arguments(p) -> None:
 
 
 def _usage(msg):
-    from .cli import UsageError
+    from ..errors import UsageError
     return UsageError(msg)
 
 

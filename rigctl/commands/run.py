@@ -13,8 +13,8 @@ import sys
 import time
 from pathlib import Path
 
-from .plans import PlanError, add_plan_arguments, load_plan, overrides_from_args
-from .safety import EXIT, EXIT_FAULT
+from ..plans import PlanError, add_plan_arguments, load_plan, overrides_from_args
+from ..safety import EXIT, EXIT_FAULT
 
 
 def add_arguments(p) -> None:
@@ -33,18 +33,18 @@ def add_arguments(p) -> None:
 
 
 def _usage(msg):
-    from .cli import UsageError
+    from ..errors import UsageError
     return UsageError(msg)
 
 
 def connect(args, plan):
     """(rig, setup-info) for ``args`` (--sim or the plan's instruments)."""
-    from .rig_setup import Rig, sensors_from_sim_config, start_sim
+    from ..rig_setup import Rig, sensors_from_sim_config, start_sim
 
     sim = None
     if getattr(args, "sim", False):
-        from .sim.faults import FaultConfigError
-        from .sim.rig import SimConfigError
+        from ..sim.faults import FaultConfigError
+        from ..sim.rig import SimConfigError
         try:
             sim = start_sim(fast=bool(args.fast), config_path=getattr(args, "sim_config", None))
         except (SimConfigError, FaultConfigError) as exc:
@@ -78,8 +78,8 @@ def run(args) -> int:
         raise _usage(f"{out.parent}: cannot create the folder ({exc.strerror})") from None
     # The write lock first, before the file or the instruments are touched: a run
     # being written is never replaced, --overwrite or not (the RunWriter takes it again).
-    from .runlock import RunLocked, acquire, lock_path
-    from .stream import StreamError, free_space_problem
+    from ..runlock import RunLocked, acquire, lock_path
+    from ..stream import StreamError, free_space_problem
     try:
         lock = acquire(out)
     except RunLocked as exc:
@@ -113,10 +113,10 @@ def run(args) -> int:
 def execute(rig, plan, out, *, overwrite=False, simulated=False, printer=None, engine_hook=None):
     """Connect, configure and run ``plan`` on ``rig`` (a :class:`~rigctl.rig_setup.Rig`
     not yet connected); returns (exit status, engine or None).  The caller closes the rig."""
-    from .engine import Engine
-    from .rig_setup import AC_CORNER_HZ, block_size_for
-    from .safety import Shutdown
-    from .stream import StreamError
+    from ..engine import Engine
+    from ..rig_setup import AC_CORNER_HZ, block_size_for
+    from ..safety import Shutdown
+    from ..stream import StreamError
 
     say = printer or (lambda s: print(s, flush=True))
     problems = rig.connect()

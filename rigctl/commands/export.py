@@ -63,7 +63,7 @@ def add_arguments(p) -> None:
 
 
 def _usage(msg):
-    from .cli import UsageError
+    from ..errors import UsageError
     return UsageError(msg)
 
 
@@ -80,7 +80,7 @@ def uff_channels(path, run=None, channels=None):
     from identify.runfile import _Reading, channel_datasets, read_run
     from identify.units import COLUMN_NAMES, conversion
 
-    from .cmd_info import choose_run, open_run_file
+    from .info import choose_run, open_run_file
 
     rec = read_run(path, run=run)
     run = rec.metadata.get("run", run)
@@ -233,7 +233,7 @@ def _run_state(path, run):
     """What to warn about an incomplete run (None for a complete one)."""
     from identify.runfile import _Reading, choose_run, run_header
 
-    from .cmd_info import open_run_file, recover_hint
+    from .info import open_run_file, recover_hint
 
     with open_run_file(path) as f, _Reading(path):
         g, name, _ = choose_run(f, Path(path), run, hint="choose one with --run")

@@ -46,7 +46,7 @@ def add_arguments(p) -> None:
 
 
 def _usage(msg):
-    from .cli import UsageError
+    from ..errors import UsageError
     return UsageError(msg)
 
 
@@ -165,7 +165,7 @@ def _recover_into(src, dst, mtime, copier):
 
     from identify.runfile import EVENT_DTYPE, append_rows, event_row
 
-    from .stream import software_version
+    from ..stream import software_version
 
     _copy_attrs(src, dst)
     notes = []
@@ -243,8 +243,8 @@ def recover(path) -> str:
 
     from identify.runfile import FORMAT, attr_text
 
-    from .runlock import RunLocked, acquire
-    from .stream import RESERVE_ENV, _env_int, _free_bytes, _lost, describe_write_error
+    from ..runlock import RunLocked, acquire
+    from ..stream import RESERVE_ENV, _env_int, _free_bytes, _lost, describe_write_error
 
     path = Path(path)
     if not path.is_file():
@@ -258,7 +258,7 @@ def recover(path) -> str:
         raise _usage(f"{path}: cannot take the run file's lock ({exc.strerror or exc})") from None
     tmp = path.with_name(f".{path.name}.recover-{os.getpid()}")
     try:
-        from .runlock import remove_left_overs
+        from ..runlock import remove_left_overs
         remove_left_overs(path)
         pending = _plain_state(path)
         if pending == []:

@@ -1,0 +1,1 @@
+"""The ``rigctl`` subcommands, one module each."""
