@@ -15,6 +15,7 @@ import re
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -170,13 +171,26 @@ def append_samples(run_group, samples: dict, counter_start=None):
     return n or 0
 
 
-def segment_row(seg: Segment) -> tuple:
-    """A segments-table row; an open segment is written with last = -1."""
-    return (seg.index, _text(seg.kind, 8), seg.frequency_hz, seg.target_level,
-            seg.achieved_level, _text(seg.level_units, 16), seg.first, seg.last)
+def segment_record(index, kind, first, last=-1, *, frequency_hz=math.nan, target_level=math.nan,
+                   achieved_level=math.nan, level_units="") -> np.void:
+    """One segments-table row as a record of :data:`SEGMENT_DTYPE` (text cut
+    to its field); an open segment has ``last = -1``.  Write it with
+    :func:`append_rows`, or over a row: ``table[i] = record``."""
+    rec = np.zeros((), dtype=SEGMENT_DTYPE)
+    rec[()] = (int(index), _text(kind, 8), float(frequency_hz), float(target_level),
+               float(achieved_level), _text(level_units, 16), int(first), int(last))
+    return rec[()]
+
+
+def segment_row(seg: Segment) -> np.void:
+    """The segments-table row of a Segment."""
+    return segment_record(seg.index, seg.kind, seg.first, seg.last, frequency_hz=seg.frequency_hz,
+                          target_level=seg.target_level, achieved_level=seg.achieved_level,
+                          level_units=seg.level_units)
 
 
 def event_row(time_s, sample, kind, message) -> tuple:
+    """One events-table row (field order of :data:`EVENT_DTYPE`, text cut)."""
     return (float(time_s), int(sample), _text(kind, 32), _text(message, 256))
 
 
@@ -233,7 +247,7 @@ def write_run(path, rec: Recording, run_name="run001", *, plan=None, instruments
 # A run file comes from a writer that may have crashed, from another tool or
 # from a damaged disk, so every member is checked for what it must be before
 # it is used, and a failure of h5py or numpy on damaged bytes is turned into
-# one line naming the member (``_Reading``).
+# one line naming the member (:class:`Reading`).
 
 def attr_text(value):
     """An HDF5 attribute as text, whatever byte form h5py returns it in."""
@@ -252,7 +266,7 @@ def _attr_value(value):
     return value
 
 
-class _Reading:
+class Reading:
     """Context that names the member being read: any unexpected exception
     inside (h5py on a corrupt chunk, numpy on a strange type) becomes a
     RecordingError naming the file and that member."""
@@ -356,10 +370,12 @@ def check_samples(d, path, member, *, what="samples", kinds="iuf"):
         raise RecordingError(path, f"member '{member}' holds {name} values, expected {what} as {expected}")
 
 
-def open_run_file(path, *, retry_s=0.0):
+def open_run_file(path, *, retry_s=0.0, locking=None):
     """The run file opened as a SWMR reader; RecordingError if it is not
     readable HDF5.  ``retry_s``: how long to wait for a writer that holds
-    the file locked for a moment (while it writes its end mark)."""
+    the file locked for a moment (while it writes its end mark).
+    ``locking=False`` opens without a file lock (a live viewer must never
+    stand between a writer and its end mark); None: h5py's default."""
     import time
 
     import h5py
@@ -381,7 +397,7 @@ def open_run_file(path, *, retry_s=0.0):
     while True:
         try:
             # swmr=True lets a run being written be read; it is harmless on a closed file.
-            return h5py.File(path, "r", swmr=True)
+            return h5py.File(path, "r", swmr=True, locking=locking)
         except (OSError, RuntimeError) as exc:
             text = " ".join(str(exc).split())
             # "unable to lock file" / "file locking", not "sblock->base_addr" of a truncated file
@@ -390,9 +406,6 @@ def open_run_file(path, *, retry_s=0.0):
                 continue
             raise RecordingError(path, f"cannot open the HDF5 file ({text}); the file is "
                                        f"truncated or damaged") from None
-
-
-_open = open_run_file
 
 
 def runs_group(f, path):
@@ -418,9 +431,6 @@ def runs_group(f, path):
     return runs
 
 
-_runs_group = runs_group
-
-
 def choose_run(f, path, run=None, *, hint="choose one"):
     """(run group, run name, all names) of the run asked for, or of the only one."""
     runs = runs_group(f, path)
@@ -438,8 +448,49 @@ def choose_run(f, path, run=None, *, hint="choose one"):
 
 
 def list_runs(path) -> list[str]:
-    with _open(path) as f, _Reading(path):
+    with open_run_file(path) as f, Reading(path):
         return sorted(runs_group(f, path))
+
+
+@dataclass
+class OpenRun:
+    """One run of a run file opened for reading (:func:`open_run`); the
+    file stays open until :meth:`close` or the end of a ``with`` block."""
+
+    file: Any                  # h5py.File
+    group: Any                 # h5py.Group /runs/<name>
+    name: str
+    names: list[str]           # every run of the file
+    path: Path
+
+    @property
+    def where(self) -> str:
+        return f"/runs/{self.name}"
+
+    def close(self) -> None:
+        self.file.close()
+
+    def __enter__(self) -> "OpenRun":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def open_run(path, run=None, *, retry_s=0.0, locking=None, hint="choose one") -> OpenRun:
+    """Open a run file as a SWMR reader, check its root format and version
+    and choose ``run`` (or the only one): every reader's way in.  Raises
+    RecordingError with one line naming the file and what was expected;
+    ``hint`` ends the line for a file of several runs and no ``run``."""
+    path = Path(path)
+    f = open_run_file(path, retry_s=retry_s, locking=locking)
+    try:
+        with Reading(path):
+            g, name, names = choose_run(f, path, run, hint=hint)
+    except BaseException:
+        f.close()
+        raise
+    return OpenRun(file=f, group=g, name=name, names=names, path=path)
 
 
 @dataclass
@@ -580,9 +631,8 @@ def _json_attr(attrs, key):
 def read_run(path, run=None) -> Recording:
     """One run of a run file as a Recording in SI."""
     path = Path(path)
-    with _open(path) as f, _Reading(path) as reading:
-        g, run, names = choose_run(f, path, run)
-        where = f"/runs/{run}"
+    with open_run(path, run) as opened, Reading(path) as reading:
+        g, run, where = opened.group, opened.name, opened.where
         reading.member = where
         head = run_header(g, path, where)
         rate, complete = head.sample_rate_hz, head.complete

@@ -1,122 +1,42 @@
 """``rigctl`` command line.
 
-Subcommands register themselves in :data:`COMMANDS` through
-:func:`command`: each is a function ``(args) -> int`` plus a function that
-adds its options to an ``argparse`` sub-parser.  To add one::
+Every subcommand is a module of :mod:`rigctl.commands` exposing ``HELP``
+(its one-line help), ``add_arguments(parser)`` and ``run(args) -> int``,
+listed once in :data:`COMMANDS` (see README, "Adding a command").
 
-    def _add_run(p):
-        p.add_argument("plan")
-
-    @command("run", "run a test plan", _add_run)
-    def cmd_run(args) -> int:
-        ...
-        return 0
-
-Errors the user can fix (a bad config file, an unknown key) are printed as
-one line, ``rigctl: <message>``, and the exit status is 2.
+Errors the user can fix (a bad config file, an unknown key) are raised as
+:class:`rigctl.errors.UsageError`, printed as one line, ``rigctl:
+<message>``, and the exit status is 2.
 """
 
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
-from typing import Callable
 
+from identify.command import Command, add_commands
+
+from .commands import check, export, info, monitor, recover, run, sim
 from .errors import UsageError
 
-COMMANDS: dict[str, tuple[str, Callable, Callable]] = {}
+#: name -> command module, in the order ``rigctl --help`` lists them.
+COMMANDS: dict[str, Command] = {
+    "sim": sim,
+    "info": info,
+    "export": export,
+    "monitor": monitor,
+    "recover": recover,
+    "run": run,
+    "check": check,
+}
 
-
-def command(name: str, help: str, add_arguments: Callable[[argparse.ArgumentParser], None]):
-    def deco(fn):
-        COMMANDS[name] = (help, add_arguments, fn)
-        return fn
-    return deco
-
-
-# ---------------------------------------------------------------------------
-# rigctl sim
-# ---------------------------------------------------------------------------
-
-def _add_sim(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", metavar="FILE",
-                   help="simulator config (TOML): rig physics keys, [sim] and [faults.*]")
-    p.add_argument("--fast", action="store_true",
-                   help="run faster than real time (a fetch computes samples on demand)")
-
-
-@command("sim", "serve the simulated instruments until Ctrl-C", _add_sim)
-def cmd_sim(args) -> int:
-    from .sim.rig import SimConfigError, SimulatedRig, load_sim_config
-
-    try:
-        cfg = load_sim_config(args.config)
-    except SimConfigError as exc:
-        raise UsageError(str(exc)) from None
-    from .sim.faults import FaultConfigError
-
-    try:
-        rig = SimulatedRig(cfg.rig, fast=bool(args.fast or cfg.sim.fast), faults=cfg.faults,
-                           options=cfg.sim)
-    except FaultConfigError as exc:
-        raise UsageError(f"{args.config or 'config'}: {exc}") from None
-    stop = threading.Event()
-
-    def _on_signal(signum, frame):
-        stop.set()
-
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        try:
-            rig.start()
-        except OSError as exc:
-            raise UsageError(f"cannot start the simulated instruments: {exc}") from None
-        for name, resource in rig.resources().items():
-            print(f"{name}: {resource}")
-        print(f"# {'fast' if rig.fast else 'real-time'} simulation running; Ctrl-C stops it",
-              file=sys.stderr)
-        sys.stdout.flush()
-        while not stop.wait(0.2):
-            pass
-    finally:
-        rig.stop()
-        for s, h in old.items():
-            signal.signal(s, h)
-    print("# simulated instruments stopped", file=sys.stderr)
-    return 0
-
-
-# ---------------------------------------------------------------------------
-# rigctl info | export | monitor (each in its own module)
-# ---------------------------------------------------------------------------
-
-def _register_run_file_commands():
-    from .commands import export as cmd_export, info as cmd_info, monitor as cmd_monitor, recover as cmd_recover
-    COMMANDS["info"] = ("describe a run file (also one being written or crashed)",
-                        cmd_info.add_arguments, cmd_info.run)
-    COMMANDS["export"] = ("export a run as UFF 58 time data or CSV",
-                          cmd_export.add_arguments, cmd_export.run)
-    COMMANDS["monitor"] = ("watch a run being written", cmd_monitor.add_arguments, cmd_monitor.run)
-    COMMANDS["recover"] = ("make a crash-left run file a normal closed file (marked incomplete)",
-                           cmd_recover.add_arguments, cmd_recover.run)
-
-
-_register_run_file_commands()
-
-
-# ---------------------------------------------------------------------------
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rigctl",
                                      description="Shaker rig control for the fin hinge test.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name, (help_, add_arguments, fn) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_, description=help_)
-        add_arguments(p)
-        p.set_defaults(func=fn)
+    add_commands(sub, COMMANDS, describe=True)
     return parser
 
 
@@ -154,18 +74,3 @@ def _exit_if_hdf5_lost(status: int) -> None:
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
-
-
-# ---------------------------------------------------------------------------
-# rigctl run | check (each in its own module)
-# ---------------------------------------------------------------------------
-
-def _register_run_commands():
-    from .commands import check as cmd_check, run as cmd_run
-    COMMANDS["run"] = ("run a test plan on the rig (or --sim), streaming into a run file",
-                       cmd_run.add_arguments, cmd_run.run)
-    COMMANDS["check"] = ("pre-test check: identities, error queues, sensor bias and noise, loop check",
-                         cmd_check.add_arguments, cmd_check.run)
-
-
-_register_run_commands()

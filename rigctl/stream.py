@@ -92,8 +92,8 @@ import errno
 import getpass
 import math
 import os
-import re
 import queue
+import re
 import socket
 import threading
 import time
@@ -102,8 +102,15 @@ from pathlib import Path
 
 import numpy as np
 
-from identify.runfile import (ChannelSpec, append_rows, create_run_group, event_row,
-                              finish_run, utc_now_iso)
+from identify.runfile import (
+    ChannelSpec,
+    append_rows,
+    create_run_group,
+    event_row,
+    finish_run,
+    segment_record,
+    utc_now_iso,
+)
 
 from . import runlock
 from .blocks import Block
@@ -249,11 +256,6 @@ class StreamSummary:
 _BLOCK, _SEG_BEGIN, _SEG_END, _EVENT, _STOP = range(5)
 
 
-def _cut(text: str, size: int) -> bytes:
-    """UTF-8 bytes of ``text`` cut to ``size`` without splitting a character."""
-    return text.encode("utf-8")[:size].decode("utf-8", errors="ignore").encode("utf-8")
-
-
 class RunWriter:
     """Write one run of a run file from a stream of blocks, in a thread of its own.
 
@@ -366,7 +368,7 @@ class RunWriter:
         self._max_queue = 0
         self._overloaded: set[str] = set()
         self._overload_blocks = {n: 0 for n in names}
-        self._open_seg_row = None             # (row in the segments table, row tuple)
+        self._open_seg_row = None             # (row in the segments table, its segment_record arguments)
         self._deferred: list[tuple] = []      # control items waiting for the first block
 
     # ------------------------------------------------------------ life cycle
@@ -732,26 +734,20 @@ class RunWriter:
         if kind == _SEG_BEGIN:
             _, index, skind, freq, target, units, sample = item
             first = self._next_row() if sample is None else self._row_of(sample)
-            row = (index, skind, freq, target, math.nan, units, first, -1)
-            pos = append_rows(self._segments_ds, [row]) - 1
-            self._open_seg_row = (pos, row)
+            opened = dict(index=index, kind=skind, first=first, frequency_hz=freq,
+                          target_level=target, level_units=units)
+            pos = append_rows(self._segments_ds, [segment_record(**opened)]) - 1
+            self._open_seg_row = (pos, opened)
             self._n_segments += 1
             self._tables_dirty = True
         elif kind == _SEG_END:
             _, achieved, sample = item
             if self._open_seg_row is None:
                 return
-            pos, row = self._open_seg_row
+            pos, opened = self._open_seg_row
             last = self._next_row() - 1 if sample is None else self._row_of(sample)
-            row = row[:4] + (achieved,) + row[5:7] + (max(last, row[6] - 1),)
-            tab = self._segments_ds
-            rec = np.zeros(1, dtype=tab.dtype)
-            for k, name in enumerate(tab.dtype.names):
-                value = row[k]
-                if tab.dtype[name].kind == "S" and isinstance(value, str):
-                    value = _cut(value, tab.dtype[name].itemsize)
-                rec[name] = value
-            tab[pos] = rec[0]
+            self._segments_ds[pos] = segment_record(**opened, last=max(last, opened["first"] - 1),
+                                                    achieved_level=achieved)
             self._open_seg_row = None
             self._tables_dirty = True
         elif kind == _EVENT:

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..command import Command
 from ..structure.errors import ModelError
 from ..structure.mac import mac
 
@@ -203,5 +202,3 @@ def run(args) -> int:
             print(f"wrote {p}")
     return 0
 
-
-COMMANDS = {"update": Command(HELP, add_arguments, run)}

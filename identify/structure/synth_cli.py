@@ -1,7 +1,9 @@
-"""``identify synth`` and ``identify plate-example``.
+"""``identify synth``: Craig–Bampton reduction and coupling of an assembly file.
 
     identify synth ASSEMBLY.toml [--json OUT] [--compare-full] [--plots DIR] [--model-out REDUCED.npz]
-    identify plate-example [--modes-a 3] [--modes-b 7] [--json OUT] [--plots DIR] [--write-toml FILE]
+
+``identify plate-example`` (plate_example_cli) prints and writes through
+the same table and outputs.
 """
 
 from __future__ import annotations
@@ -11,12 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..command import Command
-from .errors import ModelError
-
-
 HELP = "Craig–Bampton reduction and coupling of substructures (Eqs. 4–26)"
-EXAMPLE_HELP = "the paper's plate example (Fig. 6): Table 2 reproduced beside the paper's"
 
 MODEL_FORMAT = "finrig-reduced-model/1"
 
@@ -42,7 +39,7 @@ def _atomic(path: Path, write):
             tmp.unlink()
 
 
-def _print_table(js, paper=None):
+def print_table(js, paper=None):
     has_full = "full_model_hz" in js
     if paper:
         print("mode | paper: full Hz   CB Hz     err %  MAC   | ours: full Hz    CB Hz     err %   MAC")
@@ -65,7 +62,7 @@ def _print_table(js, paper=None):
             print(f"{i + 1:4d}   {v:16.3f}")
 
 
-def _outputs(args, res, asm):
+def write_outputs(args, res, asm):
     js = res["json"]
     c = res["coupled"]
     if args.json:
@@ -131,51 +128,6 @@ def run(args) -> int:
           + ", ".join(f"{k} {v}" for k, v in js["modes_used"].items())
           + f"; reduced size {js['reduced_size']}"
           + (f"; {js['rigid_body_modes']} rigid-body modes" if js["rigid_body_modes"] else ""))
-    _print_table(js)
-    _outputs(args, res, asm)
+    print_table(js)
+    write_outputs(args, res, asm)
     return 0
-
-
-# ---------------------------------------------------------------- plate-example
-
-def add_example_arguments(p):
-    p.add_argument("--modes-a", type=int, default=3, help="fixed-interface modes of A (default 3, as the paper)")
-    p.add_argument("--modes-b", type=int, default=7, help="fixed-interface modes of B (default 7, as the paper)")
-    p.add_argument("--k-theta", type=float, default=3.0, help="torsional spring per hinge node [N·m/rad] (3)")
-    p.add_argument("--json", metavar="OUT", help="write the results as JSON")
-    p.add_argument("--plots", metavar="DIR", help="write mode shapes and the MAC image")
-    p.add_argument("--model-out", metavar="REDUCED.npz", help="write the reduced model")
-    p.add_argument("--write-toml", metavar="FILE", help="write the example's assembly file")
-
-
-def run_example(args) -> int:
-    import tomllib
-    from .assembly_file import parse_assembly
-    from .plate_example import PAPER_TABLE2, example_toml
-    from .synthesis import run as synth
-    if args.k_theta < 0:
-        raise ModelError("--k-theta", f"negative spring stiffness {args.k_theta:g}; expected k ≥ 0")
-    text = example_toml(args.modes_a, args.modes_b, args.k_theta)
-    asm, opts = parse_assembly(tomllib.loads(text), "plate-example", Path("."))
-    res = synth(asm, 10, compare_full=True)
-    js = res["json"]
-    js["paper_table2"] = {"full_model_hz": [r[0] for r in PAPER_TABLE2], "expanded_cb_hz": [r[1] for r in PAPER_TABLE2],
-                          "error_percent": [r[2] for r in PAPER_TABLE2], "mac": [r[3] for r in PAPER_TABLE2]}
-    print(f"plate example (paper's Fig. 6; geometry ours): K_theta = {args.k_theta:g} N·m/rad, "
-          f"modes A {args.modes_a}, B {args.modes_b}, reduced size {js['reduced_size']}, "
-          f"full model {js['full_model_dof']} DOF")
-    print("Left: the paper's Table 2 (MSC/NASTRAN full model, its expanded CB). "
-          "Right: ours (our full model solved directly, our expanded CB).")
-    _print_table(js, PAPER_TABLE2)
-    if args.write_toml:
-        _atomic(Path(args.write_toml), lambda p: p.write_text(text))
-        print(f"wrote {args.write_toml}")
-    _outputs(args, res, asm)
-    return 0
-
-
-#: the commands this module gives ``identify`` (registered in identify/cli.py)
-COMMANDS = {
-    "synth": Command(HELP, add_arguments, run),
-    "plate-example": Command(EXAMPLE_HELP, add_example_arguments, run_example),
-}

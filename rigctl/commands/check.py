@@ -50,6 +50,9 @@ from ..safety import (EXIT_FAULT, EXIT_OK, INTERRUPT_RAMP_S, SIGNAL_RAMP_S, SIGN
 SENSORS = ("force", "displacement", "acceleration")
 
 
+HELP = "pre-test check: identities, error queues, sensor bias and noise, loop check"
+
+
 def add_arguments(p) -> None:
     p.add_argument("--plan", default="stepped-sine", metavar="PLAN",
                    help="plan giving instrument addresses, sample rate and limits "

@@ -39,6 +39,9 @@ from pathlib import Path
 import numpy as np
 
 from identify.errors import RecordingError
+from identify.runfile import attr_text as _s
+
+from ..errors import UsageError
 
 #: SI quantity -> (specific data type, length exp, force exp, rotational)
 _UFF_TYPES = {
@@ -53,6 +56,9 @@ _UFF_TYPES = {
 }
 
 
+HELP = "export a run as UFF 58 time data or CSV"
+
+
 def add_arguments(p) -> None:
     p.add_argument("run_file", metavar="RUN.h5", help="run file")
     p.add_argument("--uff", metavar="OUT.uff", help="write UFF dataset 58 time data, one per channel")
@@ -62,34 +68,24 @@ def add_arguments(p) -> None:
     p.add_argument("--run", metavar="NAME", help="which run of a file holding several")
 
 
-def _usage(msg):
-    from ..errors import UsageError
-    return UsageError(msg)
-
-
-def _s(v):
-    return v.decode("utf-8", errors="replace") if isinstance(v, bytes) else str(v)
-
-
 def uff_channels(path, run=None, channels=None):
     """(recording, [(name, quantity, units, samples, calibration attrs)]) for the UFF export.
 
     Every channel dataset of the run, cut to the consistent length that
     :func:`identify.runfile.read_run` finds; quantities it knows in SI.
     """
-    from identify.runfile import _Reading, channel_datasets, read_run
+    from identify.runfile import Reading, channel_datasets, read_run
     from identify.units import COLUMN_NAMES, conversion
 
-    from .info import choose_run, open_run_file
+    from .info import open_run
 
     rec = read_run(path, run=run)
     run = rec.metadata.get("run", run)
     n = rec.n_samples
     out = []
-    with open_run_file(path) as f, _Reading(path) as reading:
-        run, _ = choose_run(f, path, run)
-        where = f"/runs/{run}"
-        ch = channel_datasets(f["runs"][run], Path(path), where)
+    with open_run(path, run) as opened, Reading(path) as reading:
+        run, where = opened.name, opened.where
+        ch = channel_datasets(opened.group, Path(path), where)
         names = list(ch)
         if channels is not None:
             unknown = [c for c in channels if c not in names]
@@ -208,12 +204,12 @@ def write_csv_export(path, out, run=None) -> int:
 
 def run(args) -> int:
     if not args.uff and not args.csv:
-        raise _usage("export: give --uff OUT.uff and/or --csv OUT.csv")
+        raise UsageError("export: give --uff OUT.uff and/or --csv OUT.csv")
     channels = None
     if args.channels:
         channels = [c.strip() for c in args.channels.split(",") if c.strip()]
         if not args.uff:
-            raise _usage("--channels applies to --uff only (the CSV holds the analysed channels)")
+            raise UsageError("--channels applies to --uff only (the CSV holds the analysed channels)")
     import warnings
 
     try:
@@ -223,7 +219,7 @@ def run(args) -> int:
             warnings.simplefilter("ignore")
             _export(args, channels)
     except RecordingError as exc:
-        raise _usage(str(exc)) from None
+        raise UsageError(str(exc)) from None
     if state is not None:
         print(f"warning: {state}")
     return 0
@@ -231,13 +227,13 @@ def run(args) -> int:
 
 def _run_state(path, run):
     """What to warn about an incomplete run (None for a complete one)."""
-    from identify.runfile import _Reading, choose_run, run_header
+    from identify.runfile import Reading, run_header
 
-    from .info import open_run_file, recover_hint
+    from .info import open_run, recover_hint
 
-    with open_run_file(path) as f, _Reading(path):
-        g, name, _ = choose_run(f, Path(path), run, hint="choose one with --run")
-        head = run_header(g, Path(path), f"/runs/{name}")
+    with open_run(path, run) as opened, Reading(path):
+        name = opened.name
+        head = run_header(opened.group, Path(path), opened.where)
     if head.complete:
         return None
     if head.n_samples is not None:

@@ -48,6 +48,9 @@ from pathlib import Path
 import numpy as np
 
 from identify.errors import RecordingError
+from identify.runfile import attr_text as _s
+
+from ..errors import UsageError
 
 #: Rows of segments/events printed in the human summary (JSON has all).
 MAX_ROWS = 40
@@ -55,18 +58,13 @@ MAX_ROWS = 40
 _SCAN = 1 << 20
 
 
+HELP = "describe a run file (also one being written or crashed)"
+
+
 def add_arguments(p) -> None:
     p.add_argument("run_file", metavar="RUN.h5", help="run file (may be being written)")
     p.add_argument("--run", metavar="NAME", help="which run of a file holding several")
     p.add_argument("--json", action="store_true", help="print JSON instead of a summary")
-
-
-def _usage(msg):
-    from ..errors import UsageError
-    return UsageError(msg)
-
-
-from identify.runfile import attr_text as _s
 
 
 def _num(v):
@@ -86,26 +84,17 @@ def _jsonish(v):
     return v
 
 
-def open_run_file(path, *, retry_s=2.0):
-    """Open a run file for reading as a SWMR reader; RecordingError if it is not one."""
-    from identify.runfile import _Reading, open_run_file as _open, runs_group
-
-    # The writer holds the file for a moment while it writes the end mark.
-    f = _open(path, retry_s=retry_s)
-    try:
-        with _Reading(path):
-            runs_group(f, Path(path))
-    except BaseException:
-        f.close()
-        raise
-    return f
+#: How long a reader waits for a writer that holds the file locked while it
+#: writes its end mark [s].
+RETRY_S = 2.0
 
 
-def choose_run(f, path, run=None):
-    from identify.runfile import choose_run as _choose
+def open_run(path, run=None):
+    """The run asked for (or the only one), opened the way every ``rigctl``
+    reader opens it; RecordingError with one line if it is not a run file."""
+    from identify.runfile import open_run as _open_run
 
-    _, run, names = _choose(f, Path(path), run, hint="choose one with --run")
-    return run, names
+    return _open_run(path, run, retry_s=RETRY_S, hint="choose one with --run")
 
 
 def _counter_breaks(counter, n, limit=10):
@@ -126,13 +115,18 @@ def _counter_breaks(counter, n, limit=10):
 
 def describe(path, run=None) -> dict:
     """Everything ``rigctl info`` reports, as a JSON-able dict."""
-    from identify.runfile import (_Reading, channel_datasets, choose_run as _choose,
-                                  counter_dataset, event_rows, run_header, segment_rows)
+    from identify.runfile import (
+        Reading,
+        channel_datasets,
+        counter_dataset,
+        event_rows,
+        run_header,
+        segment_rows,
+    )
 
     path = Path(path)
-    with open_run_file(path) as f, _Reading(path) as reading:
-        g, run, names = _choose(f, path, run, hint="choose one with --run")
-        where = f"/runs/{run}"
+    with open_run(path, run) as opened, Reading(path) as reading:
+        g, run, names, where = opened.group, opened.name, opened.names, opened.where
         reading.member = where
         head = run_header(g, path, where)
         attrs = g.attrs
@@ -277,7 +271,7 @@ def run(args) -> int:
             warnings.simplefilter("ignore")
             d = describe(args.run_file, run=args.run)
     except RecordingError as exc:
-        raise _usage(str(exc)) from None
+        raise UsageError(str(exc)) from None
     if args.json:
         json.dump(d, sys.stdout, indent=1, allow_nan=False)
         sys.stdout.write("\n")

@@ -40,12 +40,19 @@ from pathlib import Path
 import numpy as np
 
 from identify.errors import RecordingError
+from identify.runfile import attr_text as _s
+from identify.runfile import event_rows, segment_rows
+
+from ..errors import UsageError
 
 MAX_POINTS = 2000
 MAP_POINTS = 20000
 #: Display scale of SI quantities: (factor, unit label).
 _DISPLAY = {"displacement": (1e3, "mm"), "angle": (1e3, "mrad"), "velocity": (1e3, "mm/s"),
             "angular_velocity": (1e3, "mrad/s")}
+
+
+HELP = "watch a run being written"
 
 
 def add_arguments(p) -> None:
@@ -62,15 +69,6 @@ def add_arguments(p) -> None:
     p.add_argument("--run", metavar="NAME", help="which run of a file holding several")
     p.add_argument("--wait", type=float, default=10.0, metavar="S",
                    help="how long to wait for the file to appear (default 10)")
-
-
-def _usage(msg):
-    from ..errors import UsageError
-    return UsageError(msg)
-
-
-def _s(v):
-    return v.decode("utf-8", errors="replace") if isinstance(v, bytes) else str(v)
 
 
 # ---------------------------------------------------------------- decimation
@@ -153,27 +151,23 @@ class RunView:
     # -- file handling
 
     def _open(self):
-        import h5py
-
-        from .info import choose_run
+        from identify.runfile import (
+            Reading,
+            channel_datasets,
+            counter_dataset,
+            event_rows,
+            open_run,
+            run_header,
+            segment_rows,
+        )
 
         p = self.path
-        if not p.exists():
-            raise RecordingError(p, "file not found")
-        if not h5py.is_hdf5(str(p)):
-            raise RecordingError(p, "not an HDF5 file")
+        # No file lock: a viewer must never keep the writer from its end mark.
+        opened = open_run(p, self.run, locking=False)
         try:
-            f = h5py.File(p, "r", swmr=True, locking=False)
-        except (OSError, RuntimeError) as exc:  # RuntimeError: a file cut inside its superblock
-            raise RecordingError(p, f"cannot open the HDF5 file for reading ({exc})") from None
-        from identify.runfile import (_Reading, channel_datasets, counter_dataset, event_rows,
-                                      run_header, runs_group, segment_rows)
-        try:
-            with _Reading(p) as reading:
-                runs_group(f, p)
-                self.run, _ = choose_run(f, p, self.run)
-                g = f["runs"][self.run]
-                where = reading.member = f"/runs/{self.run}"
+            with Reading(p) as reading:
+                g, self.run = opened.group, opened.name
+                where = reading.member = opened.where
                 head = run_header(g, p, where)
                 self.rate = head.sample_rate_hz
                 self.closed = head.n_samples is not None
@@ -185,10 +179,10 @@ class RunView:
                 event_rows(g, p, where)
                 self._setup_channels(g)
         except Exception:
-            f.close()
+            opened.close()
             raise
         self.g = g
-        self.f = f
+        self.f = opened.file
 
     def reopen(self):
         """Close and open again: attributes (the end mark) are only read at open."""
@@ -205,9 +199,8 @@ class RunView:
 
     def _setup_channels(self, g):
         from identify.recording import CHANNEL_UNITS
-        from identify.units import COLUMN_NAMES, conversion
-
         from identify.runfile import channel_datasets
+        from identify.units import COLUMN_NAMES, conversion
 
         self.channels = []   # (name, quantity, factor to SI, si units)
         for name, d in channel_datasets(g, self.path, f"/runs/{self.run}").items():
@@ -250,10 +243,11 @@ class RunView:
         for tab in ("segments", "events"):
             if tab in self.g:
                 self.g[tab].refresh()
-        self.events = [(float(r["time_s"]), int(r["sample"]), _s(r["kind"]), _s(r["message"]))
-                       for r in self.g["events"][()]] if "events" in self.g else []
-        self.segments = [(int(r["index"]), _s(r["kind"]), int(r["first_sample"]), int(r["last_sample"]))
-                         for r in self.g["segments"][()]] if "segments" in self.g else []
+        where = f"/runs/{self.run}"
+        self.events = [(e["time_s"], e["sample"], e["kind"], e["message"])
+                       for e in event_rows(self.g, self.path, where)]
+        self.segments = [(r["index"], r["kind"], r["first_sample"], r["last_sample"])
+                         for r in segment_rows(self.g, self.path, where)]
         grew = n > self.n
         self.n = max(self.n, n)
         if any(e[2] == "end" for e in self.events):
@@ -274,8 +268,8 @@ class RunView:
         return grew
 
     def _read(self, name, factor, a, b):
-        from identify.runfile import _Reading
-        with _Reading(self.path, f"/runs/{self.run}/channels/{name}"):
+        from identify.runfile import Reading
+        with Reading(self.path, f"/runs/{self.run}/channels/{name}"):
             x = np.asarray(self.g["channels"][name][a:b], dtype=np.float64)
         return x * factor if factor != 1.0 else x
 
@@ -446,27 +440,27 @@ def _has_display():
 
 def run(args) -> int:
     if args.interval <= 0:
-        raise _usage(f"--interval {args.interval!r}: expected seconds > 0")
+        raise UsageError(f"--interval {args.interval!r}: expected seconds > 0")
     if args.max_points < 10:
-        raise _usage(f"--max-points {args.max_points!r}: expected at least 10")
+        raise UsageError(f"--max-points {args.max_points!r}: expected at least 10")
     try:
         probe = _wait_for(args.run_file, args.wait)
         probe.close()
         if args.once:
             out = Path(args.once)
             if not out.parent.exists():
-                raise _usage(f"{out}: folder {out.parent} does not exist")
-            from identify.runfile import _Reading
-            with _Reading(args.run_file, "/runs"):  # a damaged chunk: one line, not a traceback
+                raise UsageError(f"{out}: folder {out.parent} does not exist")
+            from identify.runfile import Reading
+            with Reading(args.run_file, "/runs"):  # a damaged chunk: one line, not a traceback
                 view = render_png(args.run_file, out, run=args.run, window_s=args.window,
                                   max_points=args.max_points, map_points=args.map_points)
             print(f"wrote {out}: {view.n} samples, {_state_text(view)}")
             return 0
         if not _has_display():
-            raise _usage("no display (DISPLAY is not set): use --once PNG to render a frame")
+            raise UsageError("no display (DISPLAY is not set): use --once PNG to render a frame")
         return _interactive(args)
     except RecordingError as exc:
-        raise _usage(str(exc)) from None
+        raise UsageError(str(exc)) from None
 
 
 _NON_INTERACTIVE = {"agg", "pdf", "ps", "svg", "pgf", "cairo", "template", "module://matplotlib_inline.backend_inline"}
@@ -477,7 +471,7 @@ def _interactive(args) -> int:
 
     backend = str(plt.get_backend()).lower()
     if backend in _NON_INTERACTIVE:
-        raise _usage(f"matplotlib backend {backend!r} cannot show a window: use --once PNG, "
+        raise UsageError(f"matplotlib backend {backend!r} cannot show a window: use --once PNG, "
                      f"or set MPLBACKEND to an interactive one (e.g. TkAgg, QtAgg)")
     view = RunView(args.run_file, args.run, window_s=args.window, max_points=args.max_points,
                    map_points=args.map_points)

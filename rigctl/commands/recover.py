@@ -37,17 +37,17 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import UsageError
+
 #: Rows copied per read/write (bounds memory on long runs).
 COPY_ROWS = 1 << 20
 
 
+HELP = "make a crash-left run file a normal closed file (marked incomplete)"
+
+
 def add_arguments(p) -> None:
     p.add_argument("file", metavar="RUN.h5", help="run file left by a crash (opens only as SWMR)")
-
-
-def _usage(msg):
-    from ..errors import UsageError
-    return UsageError(msg)
 
 
 def _iso(t: float) -> str:
@@ -248,14 +248,14 @@ def recover(path) -> str:
 
     path = Path(path)
     if not path.is_file():
-        raise _usage(f"{path}: no such file")
+        raise UsageError(f"{path}: no such file")
     try:
         lock = acquire(path)
     except RunLocked as exc:
-        raise _usage(str(exc).replace("; wait for that run to end or choose another --out",
+        raise UsageError(str(exc).replace("; wait for that run to end or choose another --out",
                                       "; recover it after that run ends")) from None
     except OSError as exc:
-        raise _usage(f"{path}: cannot take the run file's lock ({exc.strerror or exc})") from None
+        raise UsageError(f"{path}: cannot take the run file's lock ({exc.strerror or exc})") from None
     tmp = path.with_name(f".{path.name}.recover-{os.getpid()}")
     try:
         from ..runlock import remove_left_overs
@@ -270,26 +270,26 @@ def recover(path) -> str:
             try:
                 src = h5py.File(path, "r")
             except Exception as exc:
-                raise _usage(f"{path}: not a readable HDF5 file ({str(exc).splitlines()[0][:120]})") from None
+                raise UsageError(f"{path}: not a readable HDF5 file ({str(exc).splitlines()[0][:120]})") from None
         with src:
             fmt = src.attrs.get("format")
             if fmt is None or attr_text(fmt) != FORMAT:
-                raise _usage(f"{path}: not a run file (root attribute 'format' is "
+                raise UsageError(f"{path}: not a run file (root attribute 'format' is "
                              f"{None if fmt is None else attr_text(fmt)!r}, expected {FORMAT!r})")
             if not isinstance(src.get("runs"), h5py.Group):
-                raise _usage(f"{path}: not a run file (no group /runs)")
+                raise UsageError(f"{path}: not a run file (no group /runs)")
             # The copy is at most about as big as the original (no check with a
             # zero reserve, as for the writer).
             free = _free_bytes(path.parent) if _env_int(RESERVE_ENV, 1) > 0 else None
             need = os.stat(path).st_size + (256 << 10)
             if free is not None and free < need:
-                raise _usage(f"{path}: not enough free space to recover it ({free} bytes free, "
+                raise UsageError(f"{path}: not enough free space to recover it ({free} bytes free, "
                              f"about {need} needed for the copy); the original is unchanged")
             copier = _Copier()
             try:
                 dst = h5py.File(tmp, "w")
             except OSError as exc:
-                raise _usage(f"{tmp}: cannot write the recovered copy "
+                raise UsageError(f"{tmp}: cannot write the recovered copy "
                              f"({describe_write_error(exc)})") from None
             # HDF5 reports some write failures only when a handle is freed (an
             # "exception ignored" traceback): catch those as failures too.
@@ -316,16 +316,16 @@ def recover(path) -> str:
                     # them) and have rigctl leave with os._exit.
                     _lost.append((dst, exc, copier.keep))
                 if write_failed:
-                    raise _usage(f"{path}: cannot write the recovered copy ({reason}); "
+                    raise UsageError(f"{path}: cannot write the recovered copy ({reason}); "
                                  "the original is unchanged") from None
-                raise _usage(f"{path}: cannot read it to recover it "
+                raise UsageError(f"{path}: cannot read it to recover it "
                              f"({type(exc).__name__}: {reason})") from None
             finally:
                 sys.unraisablehook = old_hook
         try:
             _verify(tmp, copier)
         except Exception as exc:
-            raise _usage(f"{path}: the recovered copy did not verify ({exc}); "
+            raise UsageError(f"{path}: the recovered copy did not verify ({exc}); "
                          "the original is unchanged") from None
         os.replace(tmp, path)
     finally:

@@ -16,6 +16,8 @@ from pathlib import Path
 from ..plans import PlanError, add_plan_arguments, load_plan, overrides_from_args
 from ..safety import EXIT, EXIT_FAULT
 
+HELP = "run a test plan on the rig (or --sim), streaming into a run file"
+
 
 def add_arguments(p) -> None:
     p.add_argument("plan", metavar="PLAN", help="built-in plan (stepped-sine, sweep, random) "
