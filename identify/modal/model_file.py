@@ -16,17 +16,18 @@ elements (``elements`` = 0-based element numbers, ``region`` = a box
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
+import tomllib
 
 from ..structure.errors import ModelError
 from ..structure.importers import load_mtx, load_op4, read_mtx
 from ..structure.model import Substructure
 from ..structure.plate import KEPT, PlateSpec, build_plate, mesh_outline
+from ..tomlkeys import strict_keys
 
 TOP_KEYS = {"model", "group", "update"}
 MODEL_KEYS = {"name", "plate", "mass", "stiffness", "dof_map", "nodes", "op4", "bdf", "op4_stiffness",
@@ -72,14 +73,6 @@ class UpdateModel:
         return K.tocsr(), M.tocsr()
 
 
-def _strict(src, where, table, allowed):
-    if not isinstance(table, dict):
-        raise ModelError(src, f"{where} must be a table")
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        raise ModelError(src, f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
-
-
 def _toml(path: Path) -> dict:
     try:
         return tomllib.loads(path.read_text())
@@ -97,7 +90,7 @@ def read_model(path, groups_path=None) -> UpdateModel:
     if groups_path is not None:
         gp = Path(groups_path)
         gdoc = _toml(gp)
-        _strict(str(gp), "top level", gdoc, {"group"})
+        strict_keys(str(gp), "top level", gdoc, {"group"})
         extra = list(gdoc.get("group", []))
         for g in extra:
             gsrc[id(g)] = (str(gp), gp.parent)
@@ -106,18 +99,18 @@ def read_model(path, groups_path=None) -> UpdateModel:
 
 
 def parse_model(doc, src, base: Path, groups=None, gsrc=None) -> UpdateModel:
-    _strict(src, "top level", doc, TOP_KEYS)
+    strict_keys(src, "top level", doc, TOP_KEYS)
     m = doc.get("model")
     if m is None:
         raise ModelError(src, "no [model] table")
-    _strict(src, "[model]", m, MODEL_KEYS)
+    strict_keys(src, "[model]", m, MODEL_KEYS)
     name = m.get("name", "model")
     eta = m.get("loss_factor", 0.0)
     if isinstance(eta, bool) or not isinstance(eta, (int, float)) or not 0 <= eta < 1:
         raise ModelError(src, f"[model] loss_factor must be a number in [0, 1), got {eta!r}")
     opts = dict(UPDATE_DEFAULTS)
     u = doc.get("update", {})
-    _strict(src, "[update]", u, UPDATE_KEYS)
+    strict_keys(src, "[update]", u, UPDATE_KEYS)
     opts.update(u)
     _check_options(src, opts)
     kinds = [k for k in ("plate", "op4", "mass") if k in m]
@@ -152,7 +145,7 @@ def parse_model(doc, src, base: Path, groups=None, gsrc=None) -> UpdateModel:
     for k, g in enumerate(groups):
         gs, gbase = gsrc.get(id(g), (src, base))
         where = f"[[group]] {k + 1}"
-        _strict(gs, where, g, GROUP_KEYS)
+        strict_keys(gs, where, g, GROUP_KEYS)
         gname = g.get("name")
         if not isinstance(gname, str) or not gname:
             raise ModelError(gs, f"{where}: name must be a non-empty string")
@@ -227,7 +220,7 @@ def _check_options(src, o):
 
 def _plate(src, name, p):
     where = "[model] plate"
-    _strict(src, where, p, PLATE_KEYS)
+    strict_keys(src, where, p, PLATE_KEYS)
     missing = [k for k in ("vertices", "thickness", "E", "nu", "rho") if k not in p]
     if missing:
         raise ModelError(src, f"{where}: missing {missing[0]!r}")

@@ -6,11 +6,12 @@ See README "Structural model: identify synth" for the format.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 
 import numpy as np
+import tomllib
 
+from ..tomlkeys import strict_keys
 from .coupling import Assembly, Part, Spring
 from .errors import ModelError
 from .importers import load_mtx, load_op4
@@ -24,14 +25,6 @@ PLATE_KEYS = {"vertices", "thickness", "E", "nu", "rho", "divisions", "element",
               "first_node_id"}
 CONN_KEYS = {"a", "b"}
 SPRING_KEYS = {"a", "b", "k", "kind"}
-
-
-def _strict(src, where, table, allowed):
-    if not isinstance(table, dict):
-        raise ModelError(src, f"{where} must be a table")
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        raise ModelError(src, f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
 
 
 def read_assembly(path) -> tuple[Assembly, dict]:
@@ -48,9 +41,9 @@ def read_assembly(path) -> tuple[Assembly, dict]:
 def parse_assembly(doc: dict, src, base: Path) -> tuple[Assembly, dict]:
     """Assembly and its options (f_max_hz, n_frequencies) from a parsed TOML document."""
     src = str(src)
-    _strict(src, "top level", doc, TOP_KEYS)
+    strict_keys(src, "top level", doc, TOP_KEYS)
     opts = doc.get("assembly", {})
-    _strict(src, "[assembly]", opts, ASSEMBLY_KEYS)
+    strict_keys(src, "[assembly]", opts, ASSEMBLY_KEYS)
     free = opts.get("free", False)
     if not isinstance(free, bool):
         raise ModelError(src, f"[assembly] free must be true or false, got {free!r}")
@@ -63,18 +56,18 @@ def parse_assembly(doc: dict, src, base: Path) -> tuple[Assembly, dict]:
     subs = doc.get("substructure")
     if not subs:
         raise ModelError(src, "no [substructure.NAME] table")
-    _strict(src, "[substructure]", subs, set(subs))
+    strict_keys(src, "[substructure]", subs, set(subs))
     parts = {name: _part(src, base, name, t, f_max) for name, t in subs.items()}
     conns = []
     for k, c in enumerate(doc.get("connection", [])):
         where = f"[[connection]] {k + 1}"
-        _strict(src, where, c, CONN_KEYS)
+        strict_keys(src, where, c, CONN_KEYS)
         a, b = (_end(src, where, c, e, parts, single=True) for e in ("a", "b"))
         conns.append((a[0], b[0]))
     springs = []
     for k, s in enumerate(doc.get("spring", [])):
         where = f"[[spring]] {k + 1}"
-        _strict(src, where, s, SPRING_KEYS)
+        strict_keys(src, where, s, SPRING_KEYS)
         if "k" not in s:
             raise ModelError(src, f"{where}: no stiffness k")
         a, b = (_end(src, where, s, e, parts) for e in ("a", "b"))
@@ -113,7 +106,7 @@ def _dof_list(src, where, v):
 
 def _part(src, base, name, t, f_max) -> Part:
     where = f"[substructure.{name}]"
-    _strict(src, where, t, SUB_KEYS)
+    strict_keys(src, where, t, SUB_KEYS)
     kinds = [k for k in ("plate", "op4", "mass") if k in t]
     if len(kinds) != 1:
         raise ModelError(src, f"{where}: give one model: plate = {{...}}, op4 + bdf, or mass + stiffness")
@@ -163,7 +156,7 @@ def _part(src, base, name, t, f_max) -> Part:
 
 def _plate(src, name, p):
     where = f"[substructure.{name}] plate"
-    _strict(src, where, p, PLATE_KEYS)
+    strict_keys(src, where, p, PLATE_KEYS)
     missing = [k for k in ("vertices", "thickness", "E", "nu", "rho") if k not in p]
     if missing:
         raise ModelError(src, f"{where}: missing {missing[0]!r}")
