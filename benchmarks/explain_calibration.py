@@ -463,7 +463,7 @@ def _explain_row(row, rec, kind, truth, *, trends, sindy_too):
                 row.update(r1_truth_rank=rank, r1_truth_gain=tr.gain, r1_truth_p=tr.p)
                 break
     if trends:
-        # As `identify explain` reports it (identify/cli.py): the C1 trend over frequency.
+        # As `identify explain` reports it (identify/commands/explain.py): the C1 trend over frequency.
         from identify.trends import frequency_trends
 
         import inspect

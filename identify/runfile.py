@@ -176,10 +176,10 @@ def segment_record(index, kind, first, last=-1, *, frequency_hz=math.nan, target
     """One segments-table row as a record of :data:`SEGMENT_DTYPE` (text cut
     to its field); an open segment has ``last = -1``.  Write it with
     :func:`append_rows`, or over a row: ``table[i] = record``."""
-    rec = np.zeros((), dtype=SEGMENT_DTYPE)
-    rec[()] = (int(index), _text(kind, 8), float(frequency_hz), float(target_level),
-               float(achieved_level), _text(level_units, 16), int(first), int(last))
-    return rec[()]
+    rows = np.array([(int(index), _text(kind, 8), float(frequency_hz), float(target_level),
+                      float(achieved_level), _text(level_units, 16), int(first), int(last))],
+                    dtype=SEGMENT_DTYPE)
+    return rows[0]
 
 
 def segment_row(seg: Segment) -> np.void:
@@ -637,7 +637,8 @@ def read_run(path, run=None) -> Recording:
         head = run_header(g, path, where)
         rate, complete = head.sample_rate_hz, head.complete
 
-        candidates, ignored = {}, []
+        candidates: dict[str, list[tuple]] = {}
+        ignored: list[str] = []
         for dname, d in channel_datasets(g, path, where).items():
             for key in ("quantity", "units"):
                 if key not in d.attrs:

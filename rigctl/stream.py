@@ -201,6 +201,9 @@ _CHUNK_FILL = 0.8
 class StreamError(RuntimeError):
     """The stream lost or could not write samples; the run ended with an error."""
 
+    #: what the writer did, when raised by :meth:`RunWriter.close`
+    summary: StreamSummary | None = None
+
 
 class Overflow(StreamError):
     """The writer did not keep up: the queue stayed full and a block was refused."""
@@ -561,31 +564,34 @@ class RunWriter:
         self._control((_EVENT, str(kind), str(message), sample, t))
 
     def close(self, complete: bool = True, *, raise_on_error: bool = True,
-              timeout_s: float | None = None) -> StreamSummary:
+              timeout_s: float | None = None) -> StreamSummary | None:
         """Drain the queue, write and flush everything, close the SWMR file,
         then reopen it ``r+`` and write ``n_samples`` and ``complete``
         (``complete`` is True only when asked for and no error occurred).
 
         Raises :class:`StreamError` after closing when errors were recorded
         (unless ``raise_on_error`` is False); the summary is in
-        ``err.summary`` and :attr:`summary`.
+        ``err.summary`` and :attr:`summary`.  A second call returns the
+        first one's summary (None if that one did not get so far).
         """
         if self._closed:
             return self._summary
         if not self._started:
             raise RuntimeError("RunWriter was never started")
         self._closed = True
+        thread = self._thread
+        assert thread is not None  # started
         stop = (_STOP, bool(complete))
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while self._thread.is_alive():
+        while thread.is_alive():
             try:
                 self._queue.put(stop, timeout=0.2)
                 break
             except queue.Full:
                 if deadline is not None and time.monotonic() > deadline:
                     break
-        self._thread.join(timeout_s)
-        if self._thread.is_alive():
+        thread.join(timeout_s)
+        if thread.is_alive():
             raise StreamError(f"{self.path}: the writer did not finish within {timeout_s} s")
         status = "error" if self.errors else ("complete" if complete else "aborted")
         if self._fatal is None:

@@ -36,11 +36,10 @@ def run(args) -> int:
     elif args.fixed:
         raise RecordingError(args.recording, "--fixed needs --baseline MODEL.json")
     result = explain(rec, baseline=baseline)
-    response = {"response_nrmse_baseline": response_nrmse(rec, result.baseline),
-                "response_nrmse_final": response_nrmse(rec, result.final)}
-    if None in response.values():
-        response = None  # a model that cannot be simulated has no response figure
-    d = build(result, response=response)
+    nrmse = {"response_nrmse_baseline": response_nrmse(rec, result.baseline),
+             "response_nrmse_final": response_nrmse(rec, result.final)}
+    # A model that cannot be simulated has no response figure.
+    d = build(result, response=None if None in nrmse.values() else nrmse)
     d["source"] = str(args.recording)
     d["complete"] = rec.complete
     warn = incomplete(rec)

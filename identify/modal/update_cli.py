@@ -6,11 +6,17 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..atomic import write_text_atomic
 from ..structure.errors import ModelError
 from ..structure.mac import mac
+
+if TYPE_CHECKING:
+    from .model_file import UpdateModel
+    from .rfm import MeasuredSet, UpdateResult
 
 HELP = "improve a substructure model from measured FRFs (response function method, Lin & Ewins)"
 
@@ -29,14 +35,14 @@ def add_arguments(p):
 
 @dataclass
 class Outcome:
-    model: object
-    meas: object
-    result: object
+    model: UpdateModel
+    meas: MeasuredSet
+    result: UpdateResult
     json: dict
     modes0: tuple
     modes1: tuple
     measured_modes: tuple
-    ema: object = None
+    ema: Any = None
 
 
 def measured_modes(meas, peaks_hz, use_ema=True):
@@ -156,13 +162,6 @@ def _print(js):
                   f"{m['after_hz']:10.3f} {e1:8.3f} {m['mac_after']:6.3f}")
 
 
-def _atomic_text(path: Path, text: str):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
 def write_model(out: Outcome, prefix) -> list[Path]:
     from ..structure.importers import write_mtx
     from ..structure.model import Substructure
@@ -183,7 +182,7 @@ def write_model(out: Outcome, prefix) -> list[Path]:
             + f'dof_map = "{files[2].name}"\nnodes = "{files[3].name}"\n'
             + "# add interface = [...] and modes or cutoff_hz for the synthesis\n")
     t = prefix.with_name(prefix.name + ".toml")
-    _atomic_text(t, toml)
+    write_text_atomic(t, toml)
     return files + [t]
 
 
@@ -191,7 +190,7 @@ def run(args) -> int:
     out = run_update(args.model, args.measured, args.groups, args.run)
     _print(out.json)
     if args.json:
-        _atomic_text(Path(args.json), json.dumps(out.json, indent=2) + "\n")
+        write_text_atomic(args.json, json.dumps(out.json, indent=2) + "\n")
         print(f"wrote {args.json}")
     if args.model_out:
         for p in write_model(out, args.model_out):

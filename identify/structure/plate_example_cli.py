@@ -8,8 +8,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..atomic import write_text_atomic
 from .errors import ModelError
-from .synth_cli import _atomic, print_table, write_outputs
+from .synth_cli import print_table, write_outputs
 
 HELP = "the paper's plate example (Fig. 6): Table 2 reproduced beside the paper's"
 
@@ -45,7 +46,7 @@ def run(args) -> int:
           "Right: ours (our full model solved directly, our expanded CB).")
     print_table(js, PAPER_TABLE2)
     if args.write_toml:
-        _atomic(Path(args.write_toml), lambda p: p.write_text(text))
+        write_text_atomic(args.write_toml, text)
         print(f"wrote {args.write_toml}")
     write_outputs(args, res, asm)
     return 0

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import write_atomic, write_text_atomic
+
 HELP = "Craig–Bampton reduction and coupling of substructures (Eqs. 4–26)"
 
 MODEL_FORMAT = "finrig-reduced-model/1"
@@ -26,17 +28,6 @@ def add_arguments(p):
     p.add_argument("--plots", metavar="DIR", help="write mode shapes over the mesh and the MAC image")
     p.add_argument("--model-out", metavar="REDUCED.npz",
                    help="write reduced M, K, recovery matrix T and DOF bookkeeping (docs/reduced_model.md)")
-
-
-def _atomic(path: Path, write):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    try:
-        write(tmp)
-        tmp.replace(path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def print_table(js, paper=None):
@@ -66,7 +57,7 @@ def write_outputs(args, res, asm):
     js = res["json"]
     c = res["coupled"]
     if args.json:
-        _atomic(Path(args.json), lambda p: p.write_text(json.dumps(js, indent=2) + "\n"))
+        write_text_atomic(args.json, json.dumps(js, indent=2) + "\n")
         print(f"wrote {args.json}")
     if getattr(args, "model_out", None):
         write_model(Path(args.model_out), c)
@@ -115,7 +106,7 @@ def write_model(path: Path, c):
     def w(p):
         with open(p, "wb") as fh:
             np.savez(fh, **data)
-    _atomic(path, w)
+    write_atomic(path, w, make_parents=True)
 
 
 def run(args) -> int:

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from identify.atomic import write_atomic
 from identify.errors import RecordingError
 from identify.runfile import attr_text as _s
 
@@ -165,12 +166,6 @@ def uff_datasets(path, run=None, channels=None, binary=False) -> list[dict]:
     return sets
 
 
-def _write_atomic(out, writer):
-    from identify.atomic import write_atomic
-
-    write_atomic(out, writer)
-
-
 def write_uff(path, out, run=None, channels=None, binary=False) -> int:
     import pyuff
 
@@ -189,7 +184,7 @@ def write_uff(path, out, run=None, channels=None, binary=False) -> int:
         except Exception as exc:  # pyuff wraps its failures in Exception
             raise RecordingError(out, f"cannot write the UFF file ({exc})") from None
 
-    _write_atomic(out, writer)
+    write_atomic(out, writer)
     return len(sets)
 
 
@@ -198,7 +193,7 @@ def write_csv_export(path, out, run=None) -> int:
     from identify.runfile import read_run
 
     rec = read_run(path, run=run)
-    _write_atomic(out, lambda tmp: write_csv(rec, tmp))
+    write_atomic(out, lambda tmp: write_csv(rec, tmp))
     return rec.n_samples
 
 

@@ -155,7 +155,7 @@ def describe(path, run=None) -> dict:
             breaks = _counter_breaks(c, n) if n else []
             counter_info = {"samples": nc, "first": int(c[0]) if nc else None,
                             "last": int(c[n - 1]) if n else None, "breaks": breaks}
-        if closed:
+        if head.n_samples is not None:
             n = min(n, head.n_samples)
         reading.member = f"{where}/segments"
         segments = []

@@ -338,6 +338,17 @@ def _state_text(view):
     return "running"
 
 
+def _coloured_scatter(fig, ax, x, y, c, cmap, xlabel, ylabel, clabel):
+    """One force-state view: points coloured by a third quantity, with its colour bar."""
+    sc = ax.scatter(x, y, c=c, s=2, cmap=cmap, rasterized=True, linewidths=0)
+    ax.set_xlabel(xlabel, fontsize=8)
+    ax.set_ylabel(ylabel, fontsize=8)
+    ax.tick_params(labelsize=7)
+    cb = fig.colorbar(sc, ax=ax)
+    cb.set_label(clabel, fontsize=7)
+    cb.ax.tick_params(labelsize=6)
+
+
 def draw(fig, view):
     """Draw one frame of ``view`` on a matplotlib Figure."""
     fig.clear()
@@ -377,22 +388,11 @@ def draw(fig, view):
         vq = "velocity" if X[1] == "displacement" else "angular_velocity"
         vs, vu = _DISPLAY.get(vq, (1.0, "?"))
         vlabel = "velocity" + ("" if V is not None else " (d/dt of displacement)")
-        sc = ax1.scatter(x * xs, f, c=v * vs, s=2, cmap="coolwarm", rasterized=True, linewidths=0)
-        ax1.set_xlabel(f"{X[0]} [{xu}]", fontsize=8)
-        ax1.set_ylabel(f"{F[0]} [{F[3]}]\n(restoring-force proxy)", fontsize=8)
-        ax1.tick_params(labelsize=7)
-        cb = fig.colorbar(sc, ax=ax1)
-        cb.set_label(f"{vlabel} [{vu}]", fontsize=7)
-        cb.ax.tick_params(labelsize=6)
-        target = ax2 if ax2 is not None else None
-        if target is not None:
-            sc2 = target.scatter(x * xs, v * vs, c=f, s=2, cmap="viridis", rasterized=True, linewidths=0)
-            target.set_xlabel(f"{X[0]} [{xu}]", fontsize=8)
-            target.set_ylabel(f"{vlabel} [{vu}]", fontsize=8)
-            target.tick_params(labelsize=7)
-            cb2 = fig.colorbar(sc2, ax=target)
-            cb2.set_label(f"{F[0]} [{F[3]}]", fontsize=7)
-            cb2.ax.tick_params(labelsize=6)
+        _coloured_scatter(fig, ax1, x * xs, f, v * vs, "coolwarm", f"{X[0]} [{xu}]",
+                          f"{F[0]} [{F[3]}]\n(restoring-force proxy)", f"{vlabel} [{vu}]")
+        if ax2 is not None:
+            _coloured_scatter(fig, ax2, x * xs, v * vs, f, "viridis", f"{X[0]} [{xu}]",
+                              f"{vlabel} [{vu}]", f"{F[0]} [{F[3]}]")
         ax1.set_title(f"force-state map: {m.idx.size} points (1 in {m.stride} samples)", fontsize=8)
     last_event = view.events[-1] if view.events else None
     ev = f"; last event: {last_event[2]} {last_event[3][:60]}" if last_event else ""

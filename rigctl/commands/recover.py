@@ -293,9 +293,9 @@ def recover(path) -> str:
                              f"({describe_write_error(exc)})") from None
             # HDF5 reports some write failures only when a handle is freed (an
             # "exception ignored" traceback): catch those as failures too.
-            ignored = []
+            ignored: list[BaseException] = []
             old_hook = sys.unraisablehook
-            sys.unraisablehook = lambda u: ignored.append(u.exc_value)
+            sys.unraisablehook = lambda u: ignored.extend([u.exc_value] if u.exc_value else [])
             try:
                 notes = _recover_into(src, dst, mtime, copier)
                 dst.close()
