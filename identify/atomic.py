@@ -41,6 +41,30 @@ def check_destination(out, *, make_parents=False) -> Path:
     return out
 
 
+def check_outputs(*paths) -> None:
+    """Refuse an unusable output file name before the work, not after it
+    (None and "" are skipped: options not given)."""
+    for p in paths:
+        if p:
+            if Path(p).is_dir():
+                raise RecordingError(p, "is a directory, expected a file name")
+            check_folder(Path(p).parent, named=p)
+
+
+def check_folder(path, named=None, *, what="the output") -> None:
+    """An output folder must be a folder, or creatable: no file in the way.
+    ``named``: the output file the folder is for (named in the message)."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise RecordingError(named or p, f"{p} is a file, not a folder" if named
+                             else f"is a file, expected a folder for {what}")
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise RecordingError(named or p, f"{parent} is a file, not a folder")
+            break
+
+
 def write_atomic(out, writer, *, make_parents=False) -> Path:
     """Call ``writer(tmp_path)`` and rename the result to ``out``."""
     out = check_destination(out, make_parents=make_parents)

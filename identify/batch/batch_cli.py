@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..atomic import check_folder
 from ..errors import RecordingError
 
 HELP = "fit, explain or map many runs at once, locally or on a Dask cluster; one table"
@@ -70,14 +71,7 @@ def check(args):
         model_from_file(Path(args.baseline), fixed=args.fixed)  # bad model file: refused now
     elif args.fixed:
         raise RecordingError("--fixed", "needs --do explain --baseline MODEL.json")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise RecordingError(out, "is a file, expected a folder for the results")
-    for parent in out.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise RecordingError(out, f"{parent} is a file, not a folder")
-            break
+    check_folder(args.out, what="the results")
 
 
 def run(args) -> int:

@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..atomic import write_text_atomic
+from ..atomic import check_folder, check_outputs, write_text_atomic
 from ..errors import RecordingError
-from .inputs import add_input, check_folder, check_outputs, incomplete, load
+from .inputs import add_input, incomplete, load
 
 HELP = "fit Eq. 3 per excitation frequency (Table 1)"
 

@@ -1,11 +1,7 @@
-"""What the commands reading one recording share: the input options, the
-loading, and the checks of output paths made before any work."""
+"""What the commands reading one recording share: the input options and
+the loading (output paths are checked with identify.atomic)."""
 
 from __future__ import annotations
-
-from pathlib import Path
-
-from ..errors import RecordingError
 
 
 def add_input(p) -> None:
@@ -22,28 +18,6 @@ def load(args):
     from ..load import load_recording
     return load_recording(args.recording, channel_map=args.channels, run=args.run,
                           sample_rate_hz=args.sample_rate, arm_length_m=args.arm_length)
-
-
-def check_outputs(*paths) -> None:
-    """Refuse an unusable output path before the work, not after it."""
-    for p in paths:
-        if p:
-            if Path(p).is_dir():
-                raise RecordingError(p, "is a directory, expected a file name")
-            check_folder(Path(p).parent, named=p)
-
-
-def check_folder(path, named=None, *, what="the output") -> None:
-    """An output folder must be a folder, or creatable: no file in the way."""
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise RecordingError(named or p, f"{p} is a file, not a folder" if named
-                             else f"is a file, expected a folder for {what}")
-    for parent in p.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise RecordingError(named or p, f"{parent} is a file, not a folder")
-            break
 
 
 def incomplete(rec):

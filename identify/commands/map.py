@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..atomic import check_folder
 from ..errors import RecordingError
-from .inputs import add_input, check_folder, incomplete, load
+from .inputs import add_input, incomplete, load
 
 HELP = "force-state map (Fig. 4) and its sections"
 

@@ -472,7 +472,7 @@ def _interactive(args) -> int:
     backend = str(plt.get_backend()).lower()
     if backend in _NON_INTERACTIVE:
         raise UsageError(f"matplotlib backend {backend!r} cannot show a window: use --once PNG, "
-                     f"or set MPLBACKEND to an interactive one (e.g. TkAgg, QtAgg)")
+                         f"or set MPLBACKEND to an interactive one (e.g. TkAgg, QtAgg)")
     view = RunView(args.run_file, args.run, window_s=args.window, max_points=args.max_points,
                    map_points=args.map_points)
     try:

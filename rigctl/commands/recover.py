@@ -253,7 +253,7 @@ def recover(path) -> str:
         lock = acquire(path)
     except RunLocked as exc:
         raise UsageError(str(exc).replace("; wait for that run to end or choose another --out",
-                                      "; recover it after that run ends")) from None
+                                          "; recover it after that run ends")) from None
     except OSError as exc:
         raise UsageError(f"{path}: cannot take the run file's lock ({exc.strerror or exc})") from None
     tmp = path.with_name(f".{path.name}.recover-{os.getpid()}")
@@ -275,7 +275,7 @@ def recover(path) -> str:
             fmt = src.attrs.get("format")
             if fmt is None or attr_text(fmt) != FORMAT:
                 raise UsageError(f"{path}: not a run file (root attribute 'format' is "
-                             f"{None if fmt is None else attr_text(fmt)!r}, expected {FORMAT!r})")
+                                 f"{None if fmt is None else attr_text(fmt)!r}, expected {FORMAT!r})")
             if not isinstance(src.get("runs"), h5py.Group):
                 raise UsageError(f"{path}: not a run file (no group /runs)")
             # The copy is at most about as big as the original (no check with a
@@ -284,13 +284,13 @@ def recover(path) -> str:
             need = os.stat(path).st_size + (256 << 10)
             if free is not None and free < need:
                 raise UsageError(f"{path}: not enough free space to recover it ({free} bytes free, "
-                             f"about {need} needed for the copy); the original is unchanged")
+                                 f"about {need} needed for the copy); the original is unchanged")
             copier = _Copier()
             try:
                 dst = h5py.File(tmp, "w")
             except OSError as exc:
                 raise UsageError(f"{tmp}: cannot write the recovered copy "
-                             f"({describe_write_error(exc)})") from None
+                                 f"({describe_write_error(exc)})") from None
             # HDF5 reports some write failures only when a handle is freed (an
             # "exception ignored" traceback): catch those as failures too.
             ignored: list[BaseException] = []
@@ -317,16 +317,16 @@ def recover(path) -> str:
                     _lost.append((dst, exc, copier.keep))
                 if write_failed:
                     raise UsageError(f"{path}: cannot write the recovered copy ({reason}); "
-                                 "the original is unchanged") from None
+                                     "the original is unchanged") from None
                 raise UsageError(f"{path}: cannot read it to recover it "
-                             f"({type(exc).__name__}: {reason})") from None
+                                 f"({type(exc).__name__}: {reason})") from None
             finally:
                 sys.unraisablehook = old_hook
         try:
             _verify(tmp, copier)
         except Exception as exc:
             raise UsageError(f"{path}: the recovered copy did not verify ({exc}); "
-                         "the original is unchanged") from None
+                             "the original is unchanged") from None
         os.replace(tmp, path)
     finally:
         if tmp.exists():
