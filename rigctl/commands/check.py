@@ -41,10 +41,10 @@ import time
 
 import numpy as np
 
-from .drivers import RigError
-from .level import tone, whole_cycles
-from .plans import PlanError, load_plan
-from .safety import (
+from ..drivers import RigError
+from ..level import tone, whole_cycles
+from ..plans import PlanError, load_plan
+from ..safety import (
     EXIT_FAULT,
     EXIT_OK,
     INTERRUPT_RAMP_S,
@@ -57,6 +57,9 @@ from .safety import (
 )
 
 SENSORS = ("force", "displacement", "acceleration")
+
+
+HELP = "pre-test check: identities, error queues, sensor bias and noise, loop check"
 
 
 def add_arguments(p) -> None:
@@ -111,7 +114,7 @@ class _Stopper:
 
     def __call__(self, signum, frame):
         if signum == signal.SIGHUP:
-            from .engine import tolerate_lost_terminal
+            from ..engine import tolerate_lost_terminal
             tolerate_lost_terminal()
         if self.signum is not None:           # a second signal: off at once
             self.shutdown.make_safe(ramp_s=None)
@@ -179,8 +182,8 @@ def _acquire(dig, n, labels, fs, on_block=None, stopper=None, block=None, watch=
 
 
 def run(args) -> int:
-    from .cli import UsageError
-    from .cmd_run import connect
+    from ..errors import UsageError
+    from .run import connect
 
     overrides = {}
     for item in args.instrument or []:
@@ -232,8 +235,8 @@ def run(args) -> int:
 
 
 def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
-    from .acquisition import BlockPath, Conditioner
-    from .rig_setup import AC_CORNER_HZ, block_size_for
+    from ..acquisition import BlockPath, Conditioner
+    from ..rig_setup import AC_CORNER_HZ, block_size_for
 
     stopper = stopper or _Stopper(rig)
 
