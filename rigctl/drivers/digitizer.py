@@ -173,6 +173,23 @@ def unpack_block(payload: bytes, resource: str = "?") -> DataBlock:
                      overrun=bool(flags & FLAG_OVERRUN), end=bool(flags & FLAG_END))
 
 
+class StreamCounter:
+    """Continuity of a block stream: ``gap`` = first sample − the expected one."""
+
+    def __init__(self) -> None:
+        self.expected: int | None = None
+
+    def restart(self) -> None:
+        self.expected = None
+
+    def place(self, block: DataBlock, labels: dict[int, str]) -> DataBlock:
+        block.labels = labels
+        if self.expected is not None:
+            block.gap = block.first_sample - self.expected
+        self.expected = block.next_sample
+        return block
+
+
 def _quoted(v: str) -> str:
     return f'"{v}"'
 
@@ -225,7 +242,7 @@ class Digitizer(ScpiInstrument):
 
     def __init__(self, adapter, **kw):
         self._channels: dict[int, DigitizerChannel] = {}
-        self._expected: int | None = None
+        self._counter = StreamCounter()
         self._rate: float | None = None
         self._labels: dict[int, str] = {}
         super().__init__(adapter, **kw)
@@ -251,7 +268,7 @@ class Digitizer(ScpiInstrument):
         """Arm (``INIT``); starts at once when the trigger source is IMM."""
         with self._lock:
             self._rate = self.sample_rate
-            self._expected = None
+            self._counter.restart()
             if not self._labels:
                 self.labels()
             self.write_checked("INIT")
@@ -300,10 +317,7 @@ class Digitizer(ScpiInstrument):
             except ProtocolError:
                 self._stale = True
                 raise
-            block.labels = self._labels
-            if self._expected is not None:
-                block.gap = block.first_sample - self._expected
-            self._expected = block.next_sample
+            self._counter.place(block, self._labels)
             if self._rate is None:
                 self._rate = block.sample_rate
             return block

@@ -36,6 +36,11 @@ key                            default     meaning
 ``iepe_sensors``               ["force", "acceleration"]  signals that read 0 V
                                            unless their input's IEPE current is on
 ``tick_s``                     0.005       real-time clock step
+``keysight_daq``               false       also serve one simulated Keysight 34465A
+                                           per signal (:mod:`rigctl.sim.sim_truevolt`);
+                                           ``resources()["keysight-daq"]`` addresses them
+``keysight_indefinite_blocks`` false       the meters answer ``#0`` indefinite blocks
+``keysight_memory``            2000000     readings each meter stores
 =============================  ==========  ==========================================
 """
 
@@ -55,6 +60,7 @@ from .serial_protocol import AmplifierProtocol, LaserProtocol
 from .servers import PtySerialServer, ScpiTcpServer
 from .sim_digitizer import DEFAULT_CHANNELS, SimDigitizer
 from .sim_generator import SimGenerator
+from .sim_truevolt import SimTruevolt
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +77,9 @@ class SimOptions:
     ac_coupling_corner_hz: float = 0.5
     iepe_sensors: list = field(default_factory=lambda: ["force", "acceleration"])
     tick_s: float = 0.005
+    keysight_daq: bool = False
+    keysight_indefinite_blocks: bool = False
+    keysight_memory: int = 2_000_000
 
 
 @dataclass
@@ -237,6 +246,14 @@ class SimulatedRig:
             "amplifier": PtySerialServer("amplifier", self.amplifier, self.plans["amplifier"]),
             "laser": PtySerialServer("laser", self.laser, self.plans["laser"]),
         }
+        #: Keysight digitizing DMMs, one per signal (``[sim] keysight_daq``)
+        self.meters: list[SimTruevolt] = []
+        if self.options.keysight_daq:
+            for i, label in enumerate(_channel_names(config)):
+                meter = SimTruevolt(self, label, i + 1, memory=self.options.keysight_memory,
+                                    indefinite=self.options.keysight_indefinite_blocks)
+                self.meters.append(meter)
+                self.servers[f"dmm-{label}"] = ScpiTcpServer(f"dmm-{label}", meter)
         # bring the physics in line with the instruments' power-up state
         self.generator.reset()
         with self.amplifier.lock:
@@ -293,6 +310,8 @@ class SimulatedRig:
             out = self.physics.advance(n)
             self._samples += n
             self.digitizer.on_samples(out, n)
+            for meter in self.meters:
+                meter.on_samples(out, n)
         self.amplifier.check_timers()
 
     def _clock(self) -> None:
@@ -342,8 +361,9 @@ class SimulatedRig:
             return
         self.stopping = True
         self._stop_event.set()
-        with self.digitizer.cond:
-            self.digitizer.cond.notify_all()
+        for dev in [self.digitizer, *self.meters]:
+            with dev.cond:
+                dev.cond.notify_all()
         if self._clock_thread is not None:
             self._clock_thread.join(5)
             self._clock_thread = None
@@ -360,7 +380,12 @@ class SimulatedRig:
     # -- introspection and faults -------------------------------------------
     def resources(self) -> dict[str, str]:
         """``{"generator": "TCPIP0::127.0.0.1::<port>::SOCKET", ..., "amplifier": "/dev/pts/N", ...}``"""
-        return {name: srv.resource for name, srv in self.servers.items()}
+        out = {name: srv.resource for name, srv in self.servers.items()
+               if not name.startswith("dmm-")}
+        if self.meters:
+            out["keysight-daq"] = ";".join(f"{m.label}={self.servers['dmm-' + m.label].resource}"
+                                           for m in self.meters)
+        return out
 
     def inject(self, instrument: str, **keys) -> None:
         """Add fault keys (see :mod:`rigctl.sim.faults`) to one instrument at run time."""
@@ -383,4 +408,5 @@ class SimulatedRig:
     def internal_errors(self) -> int:
         """Handler bugs caught by the simulated instruments (0 in a healthy run)."""
         return (self.generator.internal_errors + self.digitizer.internal_errors
-                + self.amplifier.internal_errors + self.laser.internal_errors)
+                + self.amplifier.internal_errors + self.laser.internal_errors
+                + sum(m.internal_errors for m in self.meters))
