@@ -41,6 +41,10 @@ key                            default     meaning
                                            ``resources()["keysight-daq"]`` addresses them
 ``keysight_indefinite_blocks`` false       the meters answer ``#0`` indefinite blocks
 ``keysight_memory``            2000000     readings each meter stores
+``laser_protocol``             "rigctl"    the laser's command set: "rigctl" (the
+                                           original head), "keyence-lkg" or
+                                           "polytec-ofv" (:mod:`rigctl.sim.sim_lasers`)
+``laser_decimals``             4           LK-G: decimals of the measured values
 =============================  ==========  ==========================================
 """
 
@@ -60,12 +64,17 @@ from .serial_protocol import AmplifierProtocol, LaserProtocol
 from .servers import PtySerialServer, ScpiTcpServer
 from .sim_digitizer import DEFAULT_CHANNELS, SimDigitizer
 from .sim_generator import SimGenerator
+from .sim_lasers import LkgProtocol, OfvProtocol
 from .sim_truevolt import SimTruevolt
 
 log = logging.getLogger(__name__)
 
 class SimConfigError(ValueError):
     """A simulator configuration problem, as one line naming the key."""
+
+
+#: the allowed values of the string options of [sim]
+CHOICES = {"laser_protocol": ("rigctl", "keyence-lkg", "polytec-ofv")}
 
 
 @dataclass
@@ -80,6 +89,8 @@ class SimOptions:
     keysight_daq: bool = False
     keysight_indefinite_blocks: bool = False
     keysight_memory: int = 2_000_000
+    laser_protocol: str = "rigctl"
+    laser_decimals: int = 4
 
 
 @dataclass
@@ -107,6 +118,11 @@ def parse_sim_options(table: dict | None, where: str = "sim") -> SimOptions:
         elif isinstance(default, float):
             ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0
             value = float(value) if ok else value
+        elif isinstance(default, str):
+            ok = value in CHOICES[key]
+            if not ok:
+                raise SimConfigError(f"{where}.{key}: bad value {value!r}; expected one of "
+                                     f"{', '.join(CHOICES[key])}")
         else:
             ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
         if not ok:
@@ -114,6 +130,8 @@ def parse_sim_options(table: dict | None, where: str = "sim") -> SimOptions:
         setattr(opts, key, value)
     if opts.generator_port > 65535 or opts.digitizer_port > 65535:
         raise SimConfigError(f"{where}: ports must be 0..65535")
+    if opts.laser_decimals > 6:
+        raise SimConfigError(f"{where}.laser_decimals must be 0..6")
     if opts.digitizer_buffer_samples < MAX_BLOCK:
         raise SimConfigError(f"{where}.digitizer_buffer_samples must be >= {MAX_BLOCK}")
     return opts
@@ -226,7 +244,7 @@ class SimulatedRig:
         amp_cfg = getattr(config, "amplifier", None)
         if amp_cfg is not None and hasattr(amp_cfg, "gain_v_per_v"):
             self.amplifier.gain = round(float(amp_cfg.gain_v_per_v), 2)
-        self.laser = LaserProtocol(self)
+        self.laser = self._laser_protocol()
         self.plans = {
             "generator": FaultPlan("generator", fcfg["generator"], self.generator.canonical),
             "digitizer": FaultPlan("digitizer", fcfg["digitizer"], self.digitizer.canonical),
@@ -258,6 +276,14 @@ class SimulatedRig:
         self.generator.reset()
         with self.amplifier.lock:
             self.amplifier._apply()
+
+    def _laser_protocol(self) -> LaserProtocol:
+        kind = self.options.laser_protocol
+        if kind == "keyence-lkg":
+            return LkgProtocol(self, decimals=self.options.laser_decimals)
+        if kind == "polytec-ofv":
+            return OfvProtocol(self)
+        return LaserProtocol(self)
 
     def note_drive_state(self) -> None:
         """Append to :attr:`state_log` if the drive state changed."""
