@@ -8,8 +8,13 @@ import re
 
 import pytest
 
-from rigctl.drivers import (AsciiPowerAmplifier, FunctionGenerator, InstrumentError,
-                            InstrumentTimeout, SettingOutOfRange)
+from rigctl.drivers import (
+    AsciiPowerAmplifier,
+    FunctionGenerator,
+    InstrumentError,
+    InstrumentTimeout,
+    SettingOutOfRange,
+)
 from rigctl.drivers.keyence_lkg import KeyenceLkg, format_value, parse_value
 from rigctl.drivers.polytec_ofv import PolytecOfv
 from rigctl.sim.rig import SimConfigError, SimOptions, SimulatedRig, load_sim_config

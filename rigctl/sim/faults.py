@@ -67,7 +67,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field, fields
-from typing import Callable
+from typing import Any, Callable
 
 INSTRUMENTS = ("generator", "digitizer", "amplifier", "laser")
 
@@ -289,9 +289,12 @@ class FaultPlan:
 
 
 def _copy(f: InstrumentFaults) -> InstrumentFaults:
-    return InstrumentFaults(**{fl.name: (list(getattr(f, fl.name)) if isinstance(getattr(f, fl.name), list)
-                                         else dict(getattr(f, fl.name)) if isinstance(getattr(f, fl.name), dict)
-                                         else getattr(f, fl.name)) for fl in fields(f)})
+    """A copy whose list and dict values are the copy's own."""
+    values: dict[str, Any] = {}
+    for fl in fields(f):
+        v = getattr(f, fl.name)
+        values[fl.name] = list(v) if isinstance(v, list) else dict(v) if isinstance(v, dict) else v
+    return InstrumentFaults(**values)
 
 
 def garble_line(reply: bytes, terminator: bytes) -> bytes:

@@ -37,8 +37,23 @@ from scipy.linalg.lapack import dtrtrs as _dtrtrs
 from .config import RigConfig
 from .extra_physics import DRIFT_MIN_INTERVAL_S, DRIFT_STEP, SmoothExtras, drift_scale
 from .physics_generator import FunctionGenerator
-from .physics_linear import (ELEC_CLAMP_NEG, ELEC_CLAMP_POS, ELEC_FREE, ELEC_OFF, I, OM, TH, U_M, U_V,
-                             VA, XA, XW, LinearRig, Regime, region_of)
+from .physics_linear import (
+    ELEC_CLAMP_NEG,
+    ELEC_CLAMP_POS,
+    ELEC_FREE,
+    ELEC_OFF,
+    OM,
+    TH,
+    U_M,
+    U_V,
+    VA,
+    XA,
+    XW,
+    I,
+    LinearRig,
+    Regime,
+    region_of,
+)
 from .sensors import SensorChain
 from .shaker import Amplifier
 

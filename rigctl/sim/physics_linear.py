@@ -291,13 +291,20 @@ class Regime:
     _terms: tuple | None = None
     _stacked: tuple | None = None
 
+    @property
+    def modal_input(self) -> np.ndarray:
+        """``gamma``, which every regime made by the rig has."""
+        if self.gamma is None:
+            raise RuntimeError("regime built without its modal constant input")
+        return self.gamma
+
     def propagate(self, x0: np.ndarray, U: np.ndarray, extra_input: bool = True) -> np.ndarray:
         if self._terms is None:
-            self._terms = self.structure.constant_terms(self.gamma)
-        return self.structure.propagate(x0, self.gamma, U, extra_input, self._terms)
+            self._terms = self.structure.constant_terms(self.modal_input)
+        return self.structure.propagate(x0, self.modal_input, U, extra_input, self._terms)
 
     def step(self, x0, u0, du_rate, tau: float) -> np.ndarray:
-        return self.structure.step(x0, self.gamma, u0, du_rate, tau)
+        return self.structure.step(x0, self.modal_input, u0, du_rate, tau)
 
     def constraints(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Constraint values (n_c x W) for state-major X (n x W) and inputs U (2 x W)."""
@@ -449,7 +456,7 @@ class LinearRig:
         if tpl is None:
             base = self._make_regime(region, 0, elec, 0.0)
             unit = self._make_regime(region, 0, elec, 1.0)
-            tpl = self._regimes[("stuck", elec)] = (base, unit.gamma - base.gamma)
+            tpl = self._regimes[("stuck", elec)] = (base, unit.modal_input - base.modal_input)
         base, dgamma = tpl
         E = self.elastic(float(theta_stuck))
         g0 = base.g0.copy()

@@ -256,7 +256,7 @@ class SimulatedRig:
         self.digitizer.faults = self.plans["digitizer"]
         self.amplifier.faults = self.plans["amplifier"]
         self.laser.faults = self.plans["laser"]
-        self.servers = {
+        self.servers: dict[str, ScpiTcpServer | PtySerialServer] = {
             "generator": ScpiTcpServer("generator", self.generator, self.plans["generator"],
                                        port=self.options.generator_port),
             "digitizer": ScpiTcpServer("digitizer", self.digitizer, self.plans["digitizer"],
@@ -298,7 +298,7 @@ class SimulatedRig:
         was off or the amplifier disabled (and the one each became so), or None."""
         with self._state_lock:
             log_ = list(self.state_log)
-        out = {"drive": None, "generator": None, "amplifier": None}
+        out: dict[str, float | None] = {"drive": None, "generator": None, "amplifier": None}
         state = None
         for t, _, g, a in log_:
             if t < t0:
@@ -314,7 +314,7 @@ class SimulatedRig:
                 out["generator"] = t0
             if not state[1]:
                 out["amplifier"] = t0
-        ts = [t for t in (out["generator"], out["amplifier"]) if t is not None]
+        ts: list[float] = [t for t in (out["generator"], out["amplifier"]) if t is not None]
         out["drive"] = min(ts) if ts else None
         return out
 
@@ -387,9 +387,9 @@ class SimulatedRig:
             return
         self.stopping = True
         self._stop_event.set()
-        for dev in [self.digitizer, *self.meters]:
-            with dev.cond:
-                dev.cond.notify_all()
+        for cond in [self.digitizer.cond, *(m.cond for m in self.meters)]:
+            with cond:
+                cond.notify_all()
         if self._clock_thread is not None:
             self._clock_thread.join(5)
             self._clock_thread = None

@@ -336,7 +336,10 @@ def _split_units(text: str) -> list[str]:
 
 
 def _split_params(text: str, header: str) -> list[Param]:
-    params, cur, quote, was_quoted = [], [], None, False
+    params: list[Param] = []
+    cur: list[str] = []
+    quote: str | None = None
+    was_quoted = False
     i = 0
 
     def close():
@@ -602,7 +605,7 @@ class ScpiDevice:
             self.push_error(e.code, e.detail)
             return None
         replies: list = []
-        state = {"path": []}
+        state: dict[str, list] = {"path": []}
         for unit in units:
             unit = unit.strip()
             if not unit:

@@ -36,7 +36,7 @@ class DelayLine:
             raise ValueError(f"delay must be >= 0, got {delay_samples} samples")
         self.d = float(delay_samples)
         self.n_hist = int(np.ceil(self.d)) + 1
-        self.hist = None
+        self.hist: np.ndarray | None = None
 
     def process(self, y: np.ndarray) -> np.ndarray:
         if self.d == 0.0:
@@ -95,8 +95,9 @@ class SensorChain:
         self.cfg = cfg
         self.fs = cfg.sample_rate_hz
         self.rng = rng
-        self.channel_rngs = [np.random.default_rng(ss) for ss in rng.bit_generator.seed_seq.spawn(len(CHANNELS))] \
-            if hasattr(rng.bit_generator, "seed_seq") else [rng] * len(CHANNELS)
+        seed_seq = getattr(rng.bit_generator, "seed_seq", None)
+        self.channel_rngs = ([np.random.default_rng(ss) for ss in seed_seq.spawn(len(CHANNELS))]
+                             if isinstance(seed_seq, np.random.SeedSequence) else [rng] * len(CHANNELS))
         self.sensors: dict[str, SensorConfig] = {ch: cfg.sensors.get(ch) for ch in CHANNELS}
         for ch, s in self.sensors.items():
             if s.range_v <= 0:
@@ -115,14 +116,14 @@ class SensorChain:
         self.b, self.a = anti_alias_filter(cfg)
         imp = signal.lfilter(self.b, self.a, np.r_[1.0, np.zeros(4096)])
         self.noise_gain = float(np.sqrt(np.sum(imp ** 2)))
-        self.zi = None
+        self.zi: np.ndarray | None = None
         self.bits = cfg.digitizer.bits
         self.ranges = np.array([self.sensors[ch].range_v for ch in CHANNELS])
-        self._held = {ch: None for ch in CHANNELS}
+        self._held: dict[str, float | None] = {ch: None for ch in CHANNELS}
         self.last_overload = {ch: False for ch in CHANNELS}
         self.overload_latched = {ch: False for ch in CHANNELS}
         self.last_alarm = {ch: False for ch in CHANNELS}
-        self._laser_last = None         # (value_m, in_range) after latency/range logic
+        self._laser_last: tuple[float, bool] | None = None   # (value_m, in_range) after latency/range logic
         self._laser_noise_m = 0.0
 
     def set_range(self, channel: str, range_v: float):
@@ -139,16 +140,17 @@ class SensorChain:
         lim = s.measuring_range
         valid = np.abs(x) <= lim
         if valid.all():
-            self._held[ch] = x[-1]
+            self._held[ch] = float(x[-1])
             return x, False, True
         if s.out_of_range == "limit":
             out = np.clip(x, -lim, lim)
         else:
             idx = np.where(valid, np.arange(x.size), -1)
             idx = np.maximum.accumulate(idx)
-            prev = self._held[ch] if self._held[ch] is not None else float(np.clip(x[0], -lim, lim))
+            held = self._held[ch]
+            prev = held if held is not None else float(np.clip(x[0], -lim, lim))
             out = np.where(idx >= 0, x[np.maximum(idx, 0)], prev)
-            self._held[ch] = out[-1]
+            self._held[ch] = float(out[-1])
         return out, True, bool(valid[-1])
 
     def process(self, truth: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -179,13 +181,14 @@ class SensorChain:
                 if sigma[k] > 0:
                     analog[k] += sigma[k] * rng.standard_normal(n, dtype=np.float32)
         rng_v = self.ranges[:, None]
-        over = (np.abs(analog) > rng_v).any(axis=1) if n else np.zeros(len(CHANNELS), bool)
+        over = np.asarray((np.abs(analog) > rng_v).any(axis=1))
         np.clip(analog, -rng_v, rng_v, out=analog)
         if self.zi is None:
             # Start the filter in steady state on the first sample (no start-up step).
             zi1 = signal.lfilter_zi(self.b, self.a) if self.b.size > 1 or self.a.size > 1 else np.zeros(0)
             first = analog[:, :1] if n else np.zeros((len(CHANNELS), 1))
             self.zi = zi1[None, :] * first
+        assert self.zi is not None
         if self.zi.shape[1]:
             analog, self.zi = signal.lfilter(self.b, self.a, analog, axis=1, zi=self.zi)
         q = 2.0 * rng_v / 2.0 ** self.bits

@@ -213,7 +213,8 @@ class PtySerialServer:
         self._port: str | None = None
         self._thread: threading.Thread | None = None
         self._stopping = threading.Event()
-        self._wake_r, self._wake_w = None, None
+        self._wake_r: int | None = None
+        self._wake_w: int | None = None
         self._fd_lock = threading.Lock()
         self.hangups = 0
 
@@ -301,11 +302,13 @@ class PtySerialServer:
             if master is None:
                 time.sleep(0.01)
                 continue
+            wake = self._wake_r
+            watch = [master] if wake is None else [master, wake]
             try:
-                r, _, _ = select.select([master, self._wake_r], [], [], 0.1)
+                r, _, _ = select.select(watch, [], [], 0.1)
             except (OSError, ValueError):
                 continue          # fd replaced by hang_up
-            if self._wake_r in r or master not in r:
+            if (wake is not None and wake in r) or master not in r:
                 continue
             try:
                 data = os.read(master, 4096)

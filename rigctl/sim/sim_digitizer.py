@@ -177,6 +177,7 @@ class SimDigitizer(ScpiDevice):
         def s(c: Context):
             ch = self._chan(c)
             c.count(1)
+            v: bool | float | str
             with self.cond:
                 if attr == "enabled":
                     v = c.boolean(0)
@@ -201,8 +202,8 @@ class SimDigitizer(ScpiDevice):
                     if not 1e-9 <= v <= 1e3:
                         raise ScpiError(-222, f"sensitivity {v:g} not in [1e-09, 1000]")
                 else:  # unit
-                    v = c.string(0, 16)
-                    if not v.isprintable():
+                    v = text = c.string(0, 16)
+                    if not text.isprintable():
                         raise ScpiError(-150, "unit")
                 setattr(ch, attr, v)
             # Outside the digitizer's lock: the clock takes the rig's lock
@@ -321,7 +322,7 @@ class SimDigitizer(ScpiDevice):
                 cut = m * self.decim
                 self._left = (x[cut:], ovl[cut:]) if cut < x.shape[0] else None
                 x = x[:cut].reshape(m, self.decim, -1).mean(axis=1)
-                ovl = ovl[:cut].reshape(m, self.decim, -1).any(axis=1)
+                ovl = np.asarray(ovl[:cut].reshape(m, self.decim, -1).any(axis=1))
             m = x.shape[0]
             if self.points:
                 m = min(m, self.points - self.acquired)
