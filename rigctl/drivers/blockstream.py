@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .base import Identity
-from .digitizer import MAX_BLOCK, DataBlock, StreamCounter
+from .digitizer import MAX_BLOCK, DataBlock, StreamCounter, stream_blocks
 from .errors import ProtocolError, SettingOutOfRange
 
 #: default input-range steps (±V) a bank coerces a requested range up to
@@ -354,13 +354,8 @@ class ChannelBank:
             return self._counter.place(blk, self.labels())
 
     def stream(self, n: int | None = None, max_blocks: int | None = None):
-        count = 0
-        while max_blocks is None or count < max_blocks:
-            block = self.fetch(n)
-            count += 1
-            yield block
-            if block.end:
-                return
+        """Yield blocks until the END flag (finite acquisition) or ``max_blocks``."""
+        return stream_blocks(self.fetch, n, max_blocks)
 
     # -- backend hooks -------------------------------------------------------------
     def _apply(self, rate: float) -> float:  # pragma: no cover - abstract

@@ -190,6 +190,17 @@ class StreamCounter:
         return block
 
 
+def stream_blocks(fetch, n: int | None = None, max_blocks: int | None = None):
+    """Blocks from ``fetch(n)`` until the END flag or ``max_blocks`` (any backend)."""
+    count = 0
+    while max_blocks is None or count < max_blocks:
+        block = fetch(n)
+        count += 1
+        yield block
+        if block.end:
+            return
+
+
 def _quoted(v: str) -> str:
     return f'"{v}"'
 
@@ -324,13 +335,7 @@ class Digitizer(ScpiInstrument):
 
     def stream(self, n: int | None = None, max_blocks: int | None = None):
         """Yield blocks until the END flag (finite acquisition) or ``max_blocks``."""
-        count = 0
-        while max_blocks is None or count < max_blocks:
-            block = self.fetch(n)
-            count += 1
-            yield block
-            if block.end:
-                return
+        return stream_blocks(self.fetch, n, max_blocks)
 
 
 __all__ = ["Digitizer", "DigitizerChannel", "DataBlock", "pack_block", "unpack_block",

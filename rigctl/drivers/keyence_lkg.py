@@ -31,15 +31,13 @@ import math
 import re
 from dataclasses import dataclass
 
-from .adapters import SerialAdapter
-from .base import Identity, LineInstrument
-from .errors import InstrumentError, ProtocolError
-from .laser import LaserReading
+from .base import Identity
+from .errors import ProtocolError
+from .laser import KeyenceStyleHead, LaserReading
 
 ERRORS = {0: "command error", 1: "status error", 20: "command length error",
           21: "parameter count error", 22: "invalid parameter error", 88: "timeout error",
           99: "other error"}
-_ER = re.compile(r"^ER,([^,]*),(\d\d)$")
 _VALUE = re.compile(r"^[+-](?=[0-9.]{7}$)\d*\.?\d*$")
 OVER_POSITIVE = "+FFFFFFF"
 OVER_NEGATIVE = "-FFFFFFF"
@@ -75,28 +73,16 @@ class LkgOutputs:
     out2: LaserReading
 
 
-class KeyenceLkg(LineInstrument):
+class KeyenceLkg(KeyenceStyleHead):
     """LK-G controller: the laser-head interface (``measure``, ``status``,
     ``identify``) of :class:`~rigctl.drivers.laser.LaserHead`, with the
     LK-G's own commands."""
 
     NAME = "laser head (Keyence LK-G)"
-    write_termination = "\r"
     #: the OUT that carries the rig's displacement
     OUT = 1
 
-    @classmethod
-    def open(cls, port: str, *, timeout_s: float = 1.0, baudrate: int = 9600,
-             **kw) -> "KeyenceLkg":
-        return cls(SerialAdapter(port, baudrate=baudrate, timeout_s=timeout_s,
-                                 read_termination=b"\r", **kw))
-
-    # -- protocol hooks ------------------------------------------------------
-    def _check_reply(self, message: str, reply: str) -> None:
-        m = _ER.match(reply)
-        if m:
-            code = int(m.group(2))
-            raise InstrumentError(self.name, code, ERRORS.get(code, "error"), message)
+    ERRORS = ERRORS
 
     def _fields(self, command: str, count: int) -> list[str]:
         reply = self.transact(command)

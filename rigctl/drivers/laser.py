@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
+from typing import Self
 
 from .adapters import SerialAdapter
 from .base import Identity, LineInstrument
@@ -55,29 +56,37 @@ class LaserReading:
         return self.status == "OK"
 
 
-class LaserHead(LineInstrument):
+class KeyenceStyleHead(LineInstrument):
+    """What the Keyence-style heads share: CR-terminated lines at 9600 8N1 by
+    default, and ``ER,<command>,<nn>`` error replies (codes in ``ERRORS``)."""
+
     NAME = "laser head"
     write_termination = "\r"
+    ERRORS: dict[int, str] = {}
+
+    @classmethod
+    def open(cls, port: str, *, timeout_s: float = 1.0, baudrate: int = 9600,
+             **kw) -> Self:
+        return cls(SerialAdapter(port, baudrate=baudrate, timeout_s=timeout_s,
+                                 read_termination=b"\r", **kw))
+
+    def _check_reply(self, message: str, reply: str) -> None:
+        m = _ER.match(reply)
+        if m:
+            code = int(m.group(2))
+            raise InstrumentError(self.name, code, self.ERRORS.get(code, "error"), message)
+
+
+class LaserHead(KeyenceStyleHead):
+    NAME = "laser head"
+    ERRORS = {0: "unknown command", 20: "command too long",
+              21: "wrong parameter count or format", 22: "parameter out of range"}
 
     sampling_period_us = Setting("PW", "Sampling period", kind=int, unit="us",
                                  choices=PERIODS_US, set_template="{command},{value}",
                                  query="PR")
 
-    @classmethod
-    def open(cls, port: str, *, timeout_s: float = 1.0, baudrate: int = 9600,
-             **kw) -> "LaserHead":
-        return cls(SerialAdapter(port, baudrate=baudrate, timeout_s=timeout_s,
-                                 read_termination=b"\r", **kw))
-
     # -- protocol hooks ------------------------------------------------------
-    def _check_reply(self, message: str, reply: str) -> None:
-        m = _ER.match(reply)
-        if m:
-            code = int(m.group(2))
-            text = {0: "unknown command", 20: "command too long",
-                    21: "wrong parameter count or format",
-                    22: "parameter out of range"}.get(code, "error")
-            raise InstrumentError(self.name, code, text, message)
 
     def _expect_ack(self, message: str, reply: str) -> None:
         if reply != message.split(",")[0].upper():

@@ -267,6 +267,17 @@ class Context:
             raise ScpiError(-222, f"{self.header}: {v:g}")
         return int(round(v))
 
+    def integer_in(self, i: int, lo: int, hi: int, default: int | None = None,
+                   what: str = "") -> int:
+        """An integer in ``[lo, hi]`` (``MIN``/``MAX``/``DEF`` accepted), else −222."""
+        special = {"MIN": lo, "MAX": hi}
+        if default is not None:
+            special["DEF"] = default
+        v = self.integer(i, special=special)
+        if not lo <= v <= hi:
+            raise ScpiError(-222, f"{what or self.header} {v} not in {lo}..{hi}")
+        return v
+
     def boolean(self, i: int) -> bool:
         p = self.params[i]
         up = p.text.strip().upper()

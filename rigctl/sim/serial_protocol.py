@@ -353,17 +353,26 @@ class LaserProtocol(LineProtocol):
             status = "ALARM"
         return status, x
 
-    def _handle(self, line: bytes) -> bytes:
+    def _parse(self, line: bytes, commands) -> tuple[str, list[str]] | bytes:
+        """``(command, arguments)`` of a ``CMD,arg,...`` line, or the ``ER``
+        reply for a bad byte, an unknown command or an injected error."""
         if any(b > 0x7E or b < 0x20 for b in line):
             return self._er("??", 0)
         fields_ = line.decode("ascii").strip().split(",")
         cmd, args = fields_[0].strip().upper(), [a.strip() for a in fields_[1:]]
-        if cmd not in _LASER_COMMANDS:
+        if cmd not in commands:
             return self._er(cmd, 0)
         if self.faults is not None:
             code = self.faults.injected_error(cmd)
             if code:
                 return self._er(cmd, code)
+        return cmd, args
+
+    def _handle(self, line: bytes) -> bytes:
+        parsed = self._parse(line, _LASER_COMMANDS)
+        if isinstance(parsed, bytes):
+            return parsed
+        cmd, args = parsed
         if cmd == "PW":
             if len(args) != 1 or not args[0].isdigit():
                 return self._er(cmd, 21)

@@ -149,18 +149,14 @@ class SimDigitizer(ScpiDevice):
 
     def _set_points(self, c: Context):
         c.count(1)
-        v = c.integer(0, special={"MIN": 0, "MAX": 2**48, "DEF": 0})
-        if not 0 <= v <= 2**48:
-            raise ScpiError(-222, f"points {v}")
+        v = c.integer_in(0, 0, 2**48, 0, "points")
         with self.cond:
             self._idle_required("ACQ:POIN")
             self.points = v
 
     def _set_block(self, c: Context):
         c.count(1)
-        v = c.integer(0, special={"MIN": 1, "MAX": MAX_BLOCK, "DEF": 4096})
-        if not 1 <= v <= MAX_BLOCK:
-            raise ScpiError(-222, f"block {v} not in 1..{MAX_BLOCK}")
+        v = c.integer_in(0, 1, MAX_BLOCK, 4096, "block")
         self.block = v
 
     def _set_trig_source(self, c: Context):

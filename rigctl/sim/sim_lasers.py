@@ -54,16 +54,10 @@ class LkgProtocol(LaserProtocol):
         return format_value(x * 1e3, self.decimals)
 
     def _handle(self, line: bytes) -> bytes:
-        if any(b > 0x7E or b < 0x20 for b in line):
-            return self._er("??", 0)
-        fields_ = line.decode("ascii").strip().split(",")
-        cmd, args = fields_[0].strip().upper(), fields_[1:]
-        if cmd not in LKG_COMMANDS:
-            return self._er(cmd, 0)
-        if self.faults is not None:
-            code = self.faults.injected_error(cmd)
-            if code:
-                return self._er(cmd, code)
+        parsed = self._parse(line, LKG_COMMANDS)
+        if isinstance(parsed, bytes):
+            return parsed
+        cmd, args = parsed
         if args:
             return self._er(cmd, 21)
         if cmd == "M0":

@@ -135,9 +135,7 @@ class SimTruevolt(ScpiDevice):
 
     def _set_count(self, c: Context):
         c.count(1)
-        v = c.integer(0, special={"MIN": 1, "MAX": MAX_COUNT, "DEF": 1})
-        if not 1 <= v <= MAX_COUNT:
-            raise ScpiError(-222, f"sample count {v}")
+        v = c.integer_in(0, 1, MAX_COUNT, 1, "sample count")
         with self.cond:
             self._idle("SAMP:COUN")
             self.count = v
@@ -274,10 +272,8 @@ class SimTruevolt(ScpiDevice):
         # client is not left waiting for its timeout; the error is queued.
         try:
             c.count(1, 2)
-            n = c.integer(0, special={"MIN": 1, "MAX": self.memory_size})
+            n = c.integer_in(0, 1, self.memory_size, what="DATA:REM?")
             wait = len(c.params) > 1 and c.choice(1, ["WAIT"]) == "WAIT"
-            if not 1 <= n <= self.memory_size:
-                raise ScpiError(-222, f"DATA:REM? {n}")
             if wait:
                 self._wait_for(n)
             with self.cond:
