@@ -651,3 +651,18 @@ class ScpiDevice:
             if cmd.setter is None:
                 raise ScpiError(-113, f"{header[:30]}: query only")
             cmd.setter(ctx)
+
+
+class Acquiring:
+    """For simulated instruments that acquire: ``ABORt`` of a ``WAIT``/``RUN``
+    acquisition (``state``) under the instrument's ``cond``."""
+
+    cond: threading.Condition
+    state: str
+
+    def _abort(self, c: Context):
+        c.count(0)
+        with self.cond:
+            if self.state in ("WAIT", "RUN"):
+                self.state = "IDLE"
+            self.cond.notify_all()

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..drivers.digitizer import MAX_BLOCK, pack_block
 from .faults import FaultPlan
-from .scpi import Context, ScpiDevice, ScpiError, block, format_real
+from .scpi import Acquiring, Context, ScpiDevice, ScpiError, block, format_real
 
 DEFAULT_CHANNELS = ("force", "displacement", "acceleration", "drive", "current")
 
@@ -42,7 +42,7 @@ class _Segment:
         self.ovl = ovl
 
 
-class SimDigitizer(ScpiDevice):
+class SimDigitizer(Acquiring, ScpiDevice):
     """Multi-channel digitizer fed by ``RigPhysics.advance`` (see the driver docs)."""
 
     IDN = "rigctl,SIM-DAQ5,SIM0002,1.0"
@@ -257,13 +257,6 @@ class SimDigitizer(ScpiDevice):
             if self.state != "WAIT":
                 raise ScpiError(-211, f"state {self.state}")
             self._start()
-
-    def _abort(self, c: Context):
-        c.count(0)
-        with self.cond:
-            if self.state in ("WAIT", "RUN"):
-                self.state = "IDLE"
-            self.cond.notify_all()
 
     def _forced_overload(self) -> set[int]:
         """Channel indices forced to overload by fault injection."""

@@ -23,14 +23,14 @@ import threading
 
 import numpy as np
 
-from .scpi import Context, ScpiDevice, ScpiError, block, format_real
+from .scpi import Acquiring, Context, ScpiDevice, ScpiError, block, format_real
 
 RANGES_V = (0.1, 1.0, 10.0, 100.0, 1000.0)
 OVERLOAD = 9.9e37
 MAX_COUNT = 1_000_000_000
 
 
-class SimTruevolt(ScpiDevice):
+class SimTruevolt(Acquiring, ScpiDevice):
     IDN_FMT = "Keysight Technologies,34465A,SIM{n:05d},A.03.01-SIM"
 
     def __init__(self, rig, label: str, number: int = 1, *, memory: int = 2_000_000,
@@ -190,13 +190,6 @@ class SimTruevolt(ScpiDevice):
             if self.state != "WAIT" or self.trig_source != "BUS":
                 raise ScpiError(-211, "trigger ignored")
             self.state = "RUN"
-            self.cond.notify_all()
-
-    def _abort(self, c: Context):
-        c.count(0)
-        with self.cond:
-            if self.state in ("WAIT", "RUN"):
-                self.state = "IDLE"
             self.cond.notify_all()
 
     def on_samples(self, out: dict, n: int) -> None:
