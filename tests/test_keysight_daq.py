@@ -162,3 +162,43 @@ def test_meter_error_is_raised_with_its_code():
                 m.write_checked("SAMP:TIM 1e-9")
         finally:
             dig.close()
+
+
+def test_a_stepped_sine_run_with_the_meters_as_the_rigs_digitizer(tmp_path, monkeypatch):
+    """The whole run (rig set-up, level control, watchdog, run file) on the
+    DMMs: IEPE sensors behind a conditioner (DC, no IEPE current)."""
+    from rigctl.cmd_run import execute
+    from rigctl.plans import load_plan
+    from rigctl.rig_setup import Rig, sensors_from_sim_config
+
+    sim = SimulatedRig(options=SimOptions(fast=True, keysight_daq=True))
+    sim.start()
+    res = sim.resources()
+    res["digitizer"] = res.pop("keysight-daq")
+    sensors = sensors_from_sim_config(sim.config)
+    for name in ("force", "acceleration"):
+        sensors[name].coupling, sensors[name].iepe = "DC", False
+    # until the driver registry chooses drivers by name, the rig's opener is set here
+    monkeypatch.setitem(Rig.OPENERS, "digitizer", KeysightDaq)
+    rig = Rig(res, sensors=sensors, sim=sim)
+    out = tmp_path / "RUN.h5"
+    lines: list[str] = []
+    plan = load_plan("stepped-sine", {"frequencies_hz": [30.0], "levels": [8.0], "dwell_s": 0.6,
+                                      "settle_s": 0.1, "rest_s": 0.1}, simulated=True)
+    try:
+        status, _ = execute(rig, plan, out, printer=lines.append)
+    finally:
+        rig.close()
+    assert status == 0, "\n".join(lines)
+    assert any("34465A" in line for line in lines)
+    with h5py.File(out, "r", swmr=True) as f:
+        g = f["runs/run001"]
+        counter = g["sample_counter"][:]
+        force = g["channels/force"][:]
+        segments = g["segments"][:]
+        assert bool(g.attrs["complete"])
+    assert counter.size > 0
+    np.testing.assert_array_equal(np.diff(counter), 1)
+    assert float(np.max(np.abs(force))) > 2.0          # the force was driven (N, SI)
+    achieved = [float(x) for x in segments["achieved_level"] if np.isfinite(x)]
+    assert achieved and achieved[-1] == pytest.approx(8.0, rel=0.1)
