@@ -166,12 +166,15 @@ def test_meter_error_is_raised_with_its_code():
 
 def test_a_stepped_sine_run_with_the_meters_as_the_rigs_digitizer(tmp_path, monkeypatch):
     """The whole run (rig set-up, level control, watchdog, run file) on the
-    DMMs: IEPE sensors behind a conditioner (DC, no IEPE current)."""
+    DMMs: IEPE sensors behind a conditioner (DC, no IEPE current); the laser
+    head is an LK-G, polled by the run's monitor."""
     from rigctl.cmd_run import execute
+    from rigctl.drivers.keyence_lkg import KeyenceLkg
     from rigctl.plans import load_plan
     from rigctl.rig_setup import Rig, sensors_from_sim_config
 
-    sim = SimulatedRig(options=SimOptions(fast=True, keysight_daq=True))
+    sim = SimulatedRig(options=SimOptions(fast=True, keysight_daq=True,
+                                          laser_protocol="keyence-lkg"))
     sim.start()
     res = sim.resources()
     res["digitizer"] = res.pop("keysight-daq")
@@ -180,6 +183,7 @@ def test_a_stepped_sine_run_with_the_meters_as_the_rigs_digitizer(tmp_path, monk
         sensors[name].coupling, sensors[name].iepe = "DC", False
     # until the driver registry chooses drivers by name, the rig's opener is set here
     monkeypatch.setitem(Rig.OPENERS, "digitizer", KeysightDaq)
+    monkeypatch.setitem(Rig.OPENERS, "laser", KeyenceLkg)
     rig = Rig(res, sensors=sensors, sim=sim)
     out = tmp_path / "RUN.h5"
     lines: list[str] = []
@@ -190,7 +194,9 @@ def test_a_stepped_sine_run_with_the_meters_as_the_rigs_digitizer(tmp_path, monk
     finally:
         rig.close()
     assert status == 0, "\n".join(lines)
-    assert any("34465A" in line for line in lines)
+    assert any("digitizer: Keysight Technologies 5 x 34465A" in line for line in lines)
+    assert any("laser: KEYENCE LK-G" in line for line in lines)
+    assert sim.plans["laser"].messages >= 2          # M0 at connect, then M1 status polls
     with h5py.File(out, "r", swmr=True) as f:
         g = f["runs/run001"]
         counter = g["sample_counter"][:]
