@@ -147,6 +147,20 @@ def test_bad_settings_refused_before_anything_is_sent():
             dig.close()
 
 
+def test_sample_rate_reads_back_what_the_meters_set():
+    with _rig(False) as rig:
+        dig = KeysightDaq.open(rig.resources()["keysight-daq"])
+        try:
+            dig.reset()
+            dig.sample_rate = 12345.0          # the simulated meters' timer: k / 51.2 kHz
+            assert dig.sample_rate == pytest.approx(12800.0)
+            dig.start()
+            assert dig.fetch(256).sample_rate == pytest.approx(12800.0)
+            dig.abort()
+        finally:
+            dig.close()
+
+
 def test_meter_error_is_raised_with_its_code():
     with _rig(False) as rig:
         dig = KeysightDaq.open(rig.resources()["keysight-daq"])

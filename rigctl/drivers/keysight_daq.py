@@ -206,7 +206,11 @@ class KeysightDaq(ChannelBank):
         return out
 
     def _coerce_rate(self, value: float) -> float:
-        return value
+        """The rate the meters will run at: the first meter's sample timer
+        for ``1/value``, read back (it rounds to its timer resolution)."""
+        m = self.meters[0]
+        m.write_checked(f"SAMP:TIM {1.0 / value:.12g}")
+        return 1.0 / float(m.query_checked("SAMP:TIM?"))
 
     def _active(self):
         return [(c, self.meters[c - 1]) for c in self._acq]
