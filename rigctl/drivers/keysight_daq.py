@@ -61,7 +61,6 @@ from .blockstream import ChannelBank, InputConfig, parse_labelled_resource
 from .errors import ProtocolError, RigError
 
 RANGES_V = (0.1, 1.0, 10.0, 100.0, 1000.0)
-QUES_VOLT_OVERLOAD = 1 << 0
 QUES_MEM_OVERFLOW = 1 << 14
 #: the meter's base sample-timer resolution is fine; the simulator coerces
 #: to its own clock and the driver reads the timer back
@@ -231,7 +230,7 @@ class KeysightDaq(ChannelBank):
 
     def _read(self, n: int):
         cols = []
-        over = []
+        over: list[int] = []
         overrun = False
         old = self.timeout_s
         wait = old + n / self.sample_rate + self.FETCH_MARGIN_S
@@ -241,11 +240,11 @@ class KeysightDaq(ChannelBank):
                 cols.append(m.remove(n))
             finally:
                 m.timeout_s = old
-            q = m.questionable()
-            if q & QUES_MEM_OVERFLOW:
+            # Overload comes from the ±9.9E37 readings themselves (exact to the
+            # sample); the register's overload bit may belong to readings not
+            # fetched yet, so only its memory-overflow bit is used.
+            if m.questionable() & QUES_MEM_OVERFLOW:
                 overrun = True
-            if q & QUES_VOLT_OVERLOAD:
-                over.append(c)
         return np.column_stack(cols), over, overrun
 
     def _halt(self) -> None:
