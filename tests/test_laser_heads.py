@@ -168,7 +168,7 @@ def test_ofv_velocity_range_setting_and_query(ofv):
         head.range_number = 10
     with pytest.raises(SettingOutOfRange, match="mm/s/V"):
         head.select_scale(3.0)
-    assert head.identify().firmware == "OVD-01"
+    assert head.identify().model == "OFV-3001 with OVD-01"
 
 
 def test_ofv_overrange_follows_the_velocity(ofv):

@@ -96,7 +96,7 @@ class PolytecOfv(LineInstrument):
 
     def identify(self) -> Identity:
         decoder = RANGES[self.range_number][0]
-        return Identity("Polytec", "OFV-3001", "", decoder)
+        return Identity("Polytec", f"OFV-3001 with {decoder}", "", "")
 
 
 __all__ = ["PolytecOfv", "RANGES"]
