@@ -267,6 +267,17 @@ class Context:
             raise ScpiError(-222, f"{self.header}: {v:g}")
         return int(round(v))
 
+    def integer_in(self, i: int, lo: int, hi: int, default: int | None = None,
+                   what: str = "") -> int:
+        """An integer in ``[lo, hi]`` (``MIN``/``MAX``/``DEF`` accepted), else −222."""
+        special = {"MIN": lo, "MAX": hi}
+        if default is not None:
+            special["DEF"] = default
+        v = self.integer(i, special=special)
+        if not lo <= v <= hi:
+            raise ScpiError(-222, f"{what or self.header} {v} not in {lo}..{hi}")
+        return v
+
     def boolean(self, i: int) -> bool:
         p = self.params[i]
         up = p.text.strip().upper()
@@ -336,7 +347,10 @@ def _split_units(text: str) -> list[str]:
 
 
 def _split_params(text: str, header: str) -> list[Param]:
-    params, cur, quote, was_quoted = [], [], None, False
+    params: list[Param] = []
+    cur: list[str] = []
+    quote: str | None = None
+    was_quoted = False
     i = 0
 
     def close():
@@ -602,7 +616,7 @@ class ScpiDevice:
             self.push_error(e.code, e.detail)
             return None
         replies: list = []
-        state = {"path": []}
+        state: dict[str, list] = {"path": []}
         for unit in units:
             unit = unit.strip()
             if not unit:
@@ -637,3 +651,18 @@ class ScpiDevice:
             if cmd.setter is None:
                 raise ScpiError(-113, f"{header[:30]}: query only")
             cmd.setter(ctx)
+
+
+class Acquiring:
+    """For simulated instruments that acquire: ``ABORt`` of a ``WAIT``/``RUN``
+    acquisition (``state``) under the instrument's ``cond``."""
+
+    cond: threading.Condition
+    state: str
+
+    def _abort(self, c: Context):
+        c.count(0)
+        with self.cond:
+            if self.state in ("WAIT", "RUN"):
+                self.state = "IDLE"
+            self.cond.notify_all()
