@@ -6,7 +6,7 @@ from __future__ import annotations
 import h5py
 import numpy as np
 
-from rigctl.cmd_run import execute
+from rigctl.commands.run import execute
 from rigctl.rig_setup import Rig, sensors_from_sim_config
 from rigctl.safety import EXIT_OK
 from rigctl.sim.rig import SimOptions, SimulatedRig

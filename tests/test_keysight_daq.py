@@ -182,7 +182,7 @@ def test_a_stepped_sine_run_with_the_meters_as_the_rigs_digitizer(tmp_path, monk
     """The whole run (rig set-up, level control, watchdog, run file) on the
     DMMs: IEPE sensors behind a conditioner (DC, no IEPE current); the laser
     head is an LK-G, polled by the run's monitor."""
-    from rigctl.cmd_run import execute
+    from rigctl.commands.run import execute
     from rigctl.drivers.keyence_lkg import KeyenceLkg
     from rigctl.plans import load_plan
     from rigctl.rig_setup import Rig, sensors_from_sim_config
