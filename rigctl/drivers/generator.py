@@ -10,6 +10,9 @@ setting / method       command                                     range
 ``amplitude``          ``VOLT <Vpp>`` (``VOLT:UNIT VPP``)          1 mVpp … 10 Vpp
 ``offset``             ``VOLT:OFFS <V>``                           −5 … +5 V
 ``output``             ``OUTP ON|OFF``
+``load``               ``OUTP:LOAD <ohm>|INF``                     1 Ω … 10 kΩ, INF
+``voltage_unit``       ``VOLT:UNIT VPP|VRMS|DBM``
+``range_auto``         ``VOLT:RANG:AUTO ON|OFF``
 ``noise_bandwidth``    ``FUNC:NOIS:BAND <Hz>``                     1 mHz … 20 MHz
 ``sweep_enabled``      ``SWE:STAT ON|OFF``
 ``sweep_spacing``      ``SWE:SPAC LIN|LOG``
@@ -25,6 +28,23 @@ setting / method       command                                     range
 ``errors()``           ``SYST:ERR?`` until ``+0,"No error"``
 =====================  ==========================================  ==========
 
+Output load and units (Keysight 33500B Series Operating and Service Guide,
+"OUTPut[1|2]:LOAD" and "[SOURce[1|2]:]VOLTage:UNIT", "VOLTage:RANGe:AUTO"):
+the generator computes the voltage it puts out from the load it is told;
+after ``*RST`` that is 50 Ω, so into a high-impedance amplifier input the
+terminals carry **twice** the programmed Vpp.  The driver is given the load
+(``FunctionGenerator.open(..., load="INF")``; :class:`~rigctl.rig_setup.Rig` passes the rig
+file's ``load``, default INF; ``load=None`` leaves the instrument's) and sends
+``OUTP:LOAD``, ``VOLT:UNIT VPP`` and ``VOLT:RANG:AUTO ON`` after every
+``*RST`` (:meth:`FunctionGenerator.reset`; never at connect, so a second
+connection opened to switch the output off changes nothing else).  Amplitude
+range: the first amplitude after a ``configure_*`` is set with autoranging
+on and followed by ``VOLT:RANG:AUTO OFF`` in the same message, so that the
+range relays do not click while a level is ramped or controlled (a relay
+switch glitches the drive).  Only an amplitude above every one set since
+then autoranges once more (``VOLT:RANG:AUTO ON;:VOLT <v>;:VOLT:RANG:AUTO
+OFF``): going down, to hold or end a level, never switches a range.
+
 Every setting is validated before anything is sent and every set is followed
 by ``SYST:ERR?`` in the same message; a refusal (e.g. −221 *Settings
 conflict* when ``|offset| + amplitude/2`` exceeds 5 V) raises
@@ -33,11 +53,55 @@ conflict* when ``|offset| + amplitude/2`` exceeds 5 V) raises
 
 from __future__ import annotations
 
+import math
+
 from .adapters import VisaAdapter
 from .base import ScpiInstrument
 from .properties import Setting
 
 FREQ_MIN, FREQ_MAX = 1e-6, 20e6
+#: What a 33500B answers to ``OUTP:LOAD?`` for INF (9.9E+37, the SCPI infinity).
+SCPI_INF = 9.9e37
+
+
+def _format_load(ohm: float) -> str:
+    return "INF" if math.isinf(ohm) else repr(float(ohm))
+
+
+def _parse_load(text: str) -> float:
+    v = float(text)
+    return math.inf if v >= SCPI_INF else v
+
+
+def parse_load(value) -> float:
+    """``50``, ``"50"``, ``"INF"`` -> ohms (``math.inf`` for a high-impedance load);
+    ValueError for anything else."""
+    if isinstance(value, str):
+        t = value.strip().upper()
+        if t in ("INF", "INFINITY", "HIGHZ", "HIGH-Z"):
+            return math.inf
+        value = float(t)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(value)
+    v = float(value)
+    if math.isinf(v) and v > 0:
+        return math.inf
+    if not 1.0 <= v <= 10e3:
+        raise ValueError(value)
+    return v
+
+
+class _LoadSetting(Setting):
+    """1 Ω … 10 kΩ, or INF (``math.inf``, ``"INF"``)."""
+
+    def validate(self, value):
+        try:
+            return parse_load(value)
+        except (TypeError, ValueError):
+            raise self._refuse(value) from None
+
+    def allowed(self) -> str:
+        return "1 .. 10000 ohm or INF"
 
 
 class FunctionGenerator(ScpiInstrument):
@@ -52,6 +116,12 @@ class FunctionGenerator(ScpiInstrument):
                         minimum=1e-3, maximum=10.0)
     offset = Setting("VOLT:OFFS", "DC offset", unit="V", minimum=-5.0, maximum=5.0)
     output = Setting("OUTP", "Output relay on/off", kind=bool)
+    load = _LoadSetting("OUTP:LOAD", "Output load the amplitude refers to (INF: high impedance)",
+                        unit="ohm", minimum=1.0, maximum=10e3, fmt=_format_load,
+                        parse=_parse_load)
+    voltage_unit = Setting("VOLT:UNIT", "Amplitude unit", kind=str,
+                           choices=("VPP", "VRMS", "DBM"))
+    range_auto = Setting("VOLT:RANG:AUTO", "Amplitude autoranging", kind=bool)
     noise_bandwidth = Setting("FUNC:NOIS:BAND", "Noise bandwidth (FUNC NOIS)", unit="Hz",
                               minimum=1e-3, maximum=20e6)
     sweep_enabled = Setting("SWE:STAT", "Frequency sweep on/off", kind=bool)
@@ -66,10 +136,58 @@ class FunctionGenerator(ScpiInstrument):
     burst_cycles = Setting("BURS:NCYC", "Cycles per burst", kind=int, minimum=1,
                            maximum=100_000_000)
 
+    def __init__(self, adapter, *, load: float | str | None = None, **kw):
+        #: the load the amplitude refers to (None: leave the instrument's setting)
+        self.output_load = None if load is None else parse_load(load)
+        #: largest amplitude since the range was fixed (None: autoranging)
+        self._range_vpp: float | None = None
+        super().__init__(adapter, **kw)
+
     @classmethod
-    def open(cls, resource: str, *, timeout_s: float = 2.0, **kw) -> "FunctionGenerator":
-        """Open ``resource`` (e.g. ``TCPIP0::127.0.0.1::5025::SOCKET``) through pyvisa-py."""
-        return cls(VisaAdapter(resource, timeout_s=timeout_s, **kw))
+    def open(cls, resource: str, *, timeout_s: float = 2.0, load: float | str | None = None,
+             **kw) -> "FunctionGenerator":
+        """Open ``resource`` (e.g. ``TCPIP0::127.0.0.1::5025::SOCKET``) through pyvisa
+        (``resource_manager=``: another VISA library; default pyvisa-py)."""
+        return cls(VisaAdapter(resource, timeout_s=timeout_s, **kw), load=load)
+
+    # -- load, unit and range ----------------------------------------------
+    # Not at connect: the shutdown's second connection must not change the
+    # load (and with it the output voltage) of a generator that is driving.
+    def _prepare_output(self) -> None:
+        """Load, Vpp and autoranging on (``*RST`` restores 50 Ω, so after every reset)."""
+        if self.output_load is not None:
+            self.load = self.output_load
+        self.voltage_unit = "VPP"
+        self.range_auto = True
+        self._range_vpp = None
+
+    def reset(self) -> None:
+        """``*RST``, then the output load, ``VOLT:UNIT VPP`` and autoranging on."""
+        with self._lock:
+            super().reset()
+            self._prepare_output()
+
+    def _write_setting(self, setting: Setting, message: str) -> None:
+        if setting is not type(self).amplitude:
+            super()._write_setting(setting, message)
+            return
+        with self._lock:
+            vpp = float(message.split()[-1])
+            if self._range_vpp is None:
+                message += ";:VOLT:RANG:AUTO OFF"
+            elif vpp > self._range_vpp * (1 + 1e-9):
+                message = f"VOLT:RANG:AUTO ON;:{message};:VOLT:RANG:AUTO OFF"
+            else:
+                super()._write_setting(setting, message)
+                return
+            super()._write_setting(setting, message)
+            self._range_vpp = vpp if self._range_vpp is None else max(vpp, self._range_vpp)
+
+    def _release_range(self) -> None:
+        """A new waveform: its first amplitude picks its range again."""
+        if self._range_vpp is not None:
+            self.range_auto = True
+            self._range_vpp = None
 
     # -- convenience -----------------------------------------------------
     def configure_sine(self, frequency: float, amplitude_vpp: float, offset_v: float = 0.0) -> None:
@@ -82,6 +200,7 @@ class FunctionGenerator(ScpiInstrument):
         self.waveform = "SIN"
         self.frequency = frequency
         self.offset = offset_v
+        self._release_range()
         self.amplitude = amplitude_vpp
 
     def configure_sweep(self, start_hz: float, stop_hz: float, time_s: float,
@@ -101,6 +220,7 @@ class FunctionGenerator(ScpiInstrument):
         self.sweep_time = time_s
         self.sweep_spacing = spacing
         if amplitude_vpp is not None:
+            self._release_range()
             self.amplitude = amplitude_vpp
         self.sweep_enabled = True
 
@@ -113,6 +233,7 @@ class FunctionGenerator(ScpiInstrument):
         self.burst_enabled = False
         self.waveform = "NOIS"
         self.noise_bandwidth = bandwidth_hz
+        self._release_range()
         self.amplitude = amplitude_vpp
 
     def configure_burst(self, cycles: int) -> None:

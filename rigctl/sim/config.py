@@ -15,6 +15,7 @@ default).
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field
 from typing import Any
@@ -84,6 +85,11 @@ class AmplifierConfig:
     continuous_current_a_rms: float = 6.0
     #: Thermal time constant [s] of that model.
     thermal_time_constant_s: float = 30.0
+    #: Input impedance [ohm] the function generator drives (a 50 ohm source):
+    #: high impedance (inf), as shaker amplifiers' inputs are (10-100 kohm).
+    #: A generator told OUTP:LOAD 50 then delivers twice its programmed Vpp
+    #: (rigctl.sim.rig.SimGenerator); 50 makes a terminated input.
+    input_impedance_ohm: float = math.inf
     #: Whether the output is enabled at power-up. False: a rig never starts
     #: driving by itself; ``RigPhysics.set_amplifier(True, gain)`` enables it.
     start_enabled: bool = False
