@@ -24,6 +24,8 @@ import sys
 import threading
 from typing import Callable
 
+from .rigfile import add_rig_arguments
+
 COMMANDS: dict[str, tuple[str, Callable, Callable]] = {}
 
 
@@ -47,14 +49,16 @@ def _add_sim(p: argparse.ArgumentParser) -> None:
                    help="simulator config (TOML): rig physics keys, [sim] and [faults.*]")
     p.add_argument("--fast", action="store_true",
                    help="run faster than real time (a fetch computes samples on demand)")
+    add_rig_arguments(p, run_options=False)
 
 
 @command("sim", "serve the simulated instruments until Ctrl-C", _add_sim)
 def cmd_sim(args) -> int:
+    from .rig_setup import sim_data_from_args
     from .sim.rig import SimConfigError, SimulatedRig, load_sim_config
 
     try:
-        cfg = load_sim_config(args.config)
+        cfg = load_sim_config(args.config, data=sim_data_from_args(args))
     except SimConfigError as exc:
         raise UsageError(str(exc)) from None
     from .sim.faults import FaultConfigError
@@ -95,7 +99,7 @@ def cmd_sim(args) -> int:
 # ---------------------------------------------------------------------------
 
 def _register_run_file_commands():
-    from . import cmd_export, cmd_info, cmd_monitor, cmd_recover
+    from . import cmd_export, cmd_info, cmd_monitor, cmd_recover, cmd_rig_template
     COMMANDS["info"] = ("describe a run file (also one being written or crashed)",
                         cmd_info.add_arguments, cmd_info.run)
     COMMANDS["export"] = ("export a run as UFF 58 time data or CSV",
@@ -103,6 +107,7 @@ def _register_run_file_commands():
     COMMANDS["monitor"] = ("watch a run being written", cmd_monitor.add_arguments, cmd_monitor.run)
     COMMANDS["recover"] = ("make a crash-left run file a normal closed file (marked incomplete)",
                            cmd_recover.add_arguments, cmd_recover.run)
+    COMMANDS["rig-template"] = (cmd_rig_template.HELP, cmd_rig_template.add_arguments, cmd_rig_template.run)
 
 
 _register_run_file_commands()

@@ -43,6 +43,7 @@ import numpy as np
 
 from .level import tone, whole_cycles
 from .plans import PlanError, load_plan
+from .rigfile import add_rig_arguments
 from .drivers import RigError
 from .safety import (EXIT_FAULT, EXIT_OK, INTERRUPT_RAMP_S, SIGNAL_RAMP_S, SIGNAL_STATUS,
                      Shutdown, Watchdog, stall_deadline_s)
@@ -64,6 +65,7 @@ def add_arguments(p) -> None:
                    help="loop-check generator amplitude (default 0.3 Vpp)")
     p.add_argument("--instrument", action="append", default=None, metavar="NAME=ADDRESS",
                    help="instrument address (as for rigctl run)")
+    add_rig_arguments(p)
 
 
 class _Report:
@@ -181,7 +183,7 @@ def run(args) -> int:
             raise UsageError(f"--instrument {item!r}: expected NAME=ADDRESS")
         overrides[f"instruments.{name.strip()}"] = address.strip()
     try:
-        plan = load_plan(args.plan, overrides, simulated=bool(args.sim))
+        plan = load_plan(args.plan, overrides, simulated=bool(args.sim or args.rig))
     except PlanError as exc:
         raise UsageError(str(exc)) from None
     f = float(args.frequency)
@@ -225,7 +227,7 @@ def run(args) -> int:
 
 def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
     from .engine import Conditioner, limit_view
-    from .rig_setup import AC_CORNER_HZ, block_size_for
+    from .rig_setup import AC_CORNER_HZ, block_size_for, drive_hint
 
     stopper = stopper or _Stopper(rig)
 
@@ -388,7 +390,7 @@ def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
         got = abs(z["drive"])
         rep.test("loop drive monitor", abs(got / want - 1) <= 0.10,
                  f"{got:.4g} V peak for {want:.4g} V commanded",
-                 f"{got:.4g} V peak for {want:.4g} V commanded (generator or monitor wiring)")
+                 f"{got:.4g} V peak for {want:.4g} V commanded ({drive_hint(got / want, rig)})")
     if "current" in z and "drive" in z and abs(z["drive"]) > 0 and abs(z["current"]) > 0:
         d = _deg(z["current"] / z["drive"])
         rep.test("loop current phase", abs(d) <= 60, f"{d:+.0f}° from the drive",

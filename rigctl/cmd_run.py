@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from .plans import PlanError, add_plan_arguments, load_plan, overrides_from_args
+from .rigfile import add_rig_arguments
 from .safety import EXIT, EXIT_FAULT
 
 
@@ -29,6 +30,7 @@ def add_arguments(p) -> None:
                    help="with --sim: faster than real time")
     p.add_argument("--sim-config", metavar="FILE",
                    help="with --sim: simulator config (physics, [sim], [faults.*])")
+    add_rig_arguments(p)
     add_plan_arguments(p)
 
 
@@ -38,36 +40,15 @@ def _usage(msg):
 
 
 def connect(args, plan):
-    """(rig, setup-info) for ``args`` (--sim or the plan's instruments)."""
-    from .rig_setup import Rig, sensors_from_sim_config, start_sim
-
-    sim = None
-    if getattr(args, "sim", False):
-        from .sim.faults import FaultConfigError
-        from .sim.rig import SimConfigError
-        try:
-            sim = start_sim(fast=bool(args.fast), config_path=getattr(args, "sim_config", None))
-        except (SimConfigError, FaultConfigError) as exc:
-            raise _usage(str(exc)) from None
-        except OSError as exc:
-            raise _usage(f"cannot start the simulated instruments: {exc}") from None
-        resources = sim.resources()
-        sensors = sensors_from_sim_config(sim.config)
-    else:
-        if getattr(args, "fast", False) or getattr(args, "sim_config", None):
-            raise _usage("--fast and --sim-config need --sim")
-        ins = plan.instruments
-        resources = {"generator": ins.generator, "digitizer": ins.digitizer,
-                     "amplifier": ins.amplifier, "laser": ins.laser}
-        sensors = None
-    rig = Rig(resources, sensors=sensors, sim=sim)
-    return rig
+    """The rig for ``args`` (``--rig``, ``--sim`` or the plan's instruments), not connected."""
+    from .rig_setup import rig_from_args
+    return rig_from_args(args, plan)
 
 
 def run(args) -> int:
 
     try:
-        plan = load_plan(args.plan, overrides_from_args(args), simulated=bool(args.sim))
+        plan = load_plan(args.plan, overrides_from_args(args), simulated=bool(args.sim or args.rig))
     except PlanError as exc:
         raise _usage(str(exc)) from None
     out = Path(args.out) if args.out else Path(time.strftime("run-%Y%m%d-%H%M%S.h5", time.gmtime()))
@@ -144,7 +125,7 @@ def execute(rig, plan, out, *, overwrite=False, simulated=False, printer=None, e
         + ", ".join(f"{l}=ch{n}" for l, n in setup["channels"].items()))
     say(f"# writing {out}")
     meta = {"instruments": dict(rig.identities, amplifier_gain_v_per_v=rig.amplifier_gain,
-                                simulated=bool(simulated)),
+                                simulated=bool(simulated), rig=rig.run_file_description()),
             "sensors": {k: v.as_json() for k, v in rig.sensors.items() if k in setup["channels"]}}
     eng = Engine(rig, plan, out, fs=fs, block=block, ac_corner_hz=AC_CORNER_HZ,
                  mode="w" if overwrite else "w-", printer=say)

@@ -20,8 +20,15 @@ def test_identify_reset_opc(gen):
     idn = gen.identify()
     assert (idn.manufacturer, idn.model) == ("rigctl", "SIM-33500B")
     gen.frequency = 77
+    raw = FunctionGenerator(gen.adapter, load=None, connect=False)   # *RST alone
+    raw.reset()
+    assert raw.frequency == 1000.0 and raw.amplitude == 0.1 and raw.output is False
+    assert raw.load == 50.0                            # a 33500B after *RST
     gen.reset()
-    assert gen.frequency == 1000.0 and gen.amplitude == 0.1 and gen.output is False
+    # the driver's reset then tells the load (default INF): the same output voltage is
+    # now called 0.2 Vpp, as a 33500B rescales it; Vpp explicitly, autoranging on
+    assert gen.load == float("inf") and gen.amplitude == pytest.approx(0.2)
+    assert gen.voltage_unit == "VPP" and gen.range_auto is True and gen.output is False
     gen.wait_complete()
     assert gen.errors() == []
     gen.write("BOGUS")
@@ -107,6 +114,7 @@ def test_out_of_range_never_reaches_the_instrument(gen, shared_rig, attr, value)
 
 
 def test_instrument_refusal_raises_instrument_error_with_code(gen):
+    gen.load = 50                     # |offset| + amplitude/2 <= 5 V is the 50 ohm limit (10 V into INF)
     gen.amplitude = 2.0
     with pytest.raises(InstrumentError) as ei:
         gen.offset = 4.5              # 4.5 + 1.0 > 5 V

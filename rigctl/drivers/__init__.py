@@ -7,11 +7,18 @@ bytes exchanged.
 """
 
 from .adapters import Adapter, SerialAdapter, VisaAdapter
-from .amplifier import AmplifierStatus, AsciiPowerAmplifier, PowerAmplifier
+from .amplifier import AmplifierStatus, AsciiPowerAmplifier, ManualAmplifier, PowerAmplifier
 from .base import Identity
 from .digitizer import DataBlock, Digitizer, DigitizerChannel
-from .errors import (ConnectionLost, InstrumentError, InstrumentTimeout, ProtocolError,
-                     RigError, SettingOutOfRange, TranscriptMismatch)
+from .errors import (
+                     ConnectionLost,
+                     InstrumentError,
+                     InstrumentTimeout,
+                     ProtocolError,
+                     RigError,
+                     SettingOutOfRange,
+                     TranscriptMismatch,
+)
 from .generator import FunctionGenerator
 from .laser import LaserHead, LaserReading
 from .properties import Measurement, Setting
@@ -20,7 +27,7 @@ from .transcript import RecordingAdapter, ReplayAdapter
 __all__ = [
     "Adapter", "SerialAdapter", "VisaAdapter", "RecordingAdapter", "ReplayAdapter",
     "FunctionGenerator", "Digitizer", "DigitizerChannel", "DataBlock",
-    "PowerAmplifier", "AsciiPowerAmplifier", "AmplifierStatus", "LaserHead", "LaserReading",
+    "PowerAmplifier", "AsciiPowerAmplifier", "ManualAmplifier", "AmplifierStatus", "LaserHead", "LaserReading",
     "Identity", "Setting", "Measurement", "RigError", "ConnectionLost", "InstrumentTimeout", "InstrumentError",
     "ProtocolError", "SettingOutOfRange", "TranscriptMismatch",
 ]

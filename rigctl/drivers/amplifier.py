@@ -208,3 +208,110 @@ class AsciiPowerAmplifier(LineInstrument, PowerAmplifier):
 
     def reset_fault(self) -> None:
         self._expect_ack("RESET", self.transact("RESET"))
+
+
+class ManualAmplifier(PowerAmplifier):
+    """An amplifier without remote control (``driver = "manual"`` in the rig file).
+
+    The operator sets the gain on the front panel and confirms it
+    (:meth:`confirm`; ``rigctl --yes`` skips the question and the run file
+    says so) and leaves the output stage on.  The driver answers the
+    :class:`PowerAmplifier` interface so that the code above it is the same:
+    ``enable`` does nothing (the stage is on), ``status`` reports no fault
+    (nothing can be read), ``current``/``voltage`` are NaN, ``gain`` is the
+    rig file's.  Every shutdown relies on the generator: :meth:`disable`
+    returns once the generator's output is confirmed off (by any connection
+    to it, :func:`rigctl.drivers.generator.wait_output_off`) and, if nobody
+    else switches it off within :attr:`OFF_WAIT_S`, switches it off itself;
+    it raises if the output cannot be confirmed off, so a shutdown never
+    records a manual amplifier as "disabled" while the drive may be on.
+    """
+
+    NAME = "manual amplifier"
+    ROLE = "amplifier"
+    TRANSPORT = "none"
+    #: how long disable() waits for the generator's output off before doing it
+    OFF_WAIT_S = 3.0
+
+    def __init__(self, gain_v_per_v: float = float("nan"), *, model: str = "",
+                 serial: str = "", generator=None):
+        self._gain = float(gain_v_per_v)
+        self.model = model
+        self.serial = serial
+        self.generator = generator
+        self.resource = "manual"
+        self.confirmed: str = "not asked"
+
+    @classmethod
+    def open(cls, address: str = "", *, timeout_s: float = 1.0, gain_v_per_v: float = float("nan"),
+             model: str = "", serial: str = "", generator=None, **kw) -> "ManualAmplifier":
+        return cls(gain_v_per_v, model=model, serial=serial, generator=generator)
+
+    def attach_generator(self, generator) -> None:
+        self.generator = generator
+
+    def confirm(self, ask, *, assume_yes: bool = False) -> bool:
+        """Ask the operator (``ask(prompt) -> bool``) to set the gain and switch the
+        output stage on; ``assume_yes``: do not ask (recorded as not confirmed)."""
+        if assume_yes:
+            self.confirmed = "not asked (--yes)"
+            return True
+        ok = bool(ask(f"manual amplifier {self.model or ''}".rstrip()
+                      + f": set its gain to {self._gain:g} V/V, switch its output stage on, "
+                        f"and type yes: "))
+        self.confirmed = "confirmed by the operator" if ok else "refused by the operator"
+        return ok
+
+    def describe(self) -> dict:
+        return {"control": "manual (no remote control)", "gain_v_per_v": self._gain,
+                "gain_confirmation": self.confirmed,
+                "shutdown": "generator output off only (the amplifier cannot be disabled remotely)"}
+
+    # -- PowerAmplifier interface ---------------------------------------------
+    def identify(self) -> Identity:
+        return Identity("manual", self.model or "amplifier", self.serial or "-",
+                        "no remote control")
+
+    def enable(self) -> None:
+        """Nothing to do: the operator switched the stage on."""
+
+    def disable(self) -> None:
+        from .errors import RigError
+        from .generator import wait_output_off
+
+        gen = self.generator
+        if gen is None:
+            raise RigError("manual amplifier: no remote control, and no generator to "
+                           "switch off instead")
+        if wait_output_off(gen.resource, self.OFF_WAIT_S):
+            return
+        gen.output_off()      # nobody else did (a shutdown that told only the amplifier)
+
+    @property
+    def enabled(self) -> bool:
+        return True
+
+    @property
+    def gain(self) -> float:
+        return self._gain
+
+    def current(self) -> float:
+        return float("nan")
+
+    def voltage(self) -> float:
+        return float("nan")
+
+    def status(self) -> AmplifierStatus:
+        return AmplifierStatus(True, None)
+
+    def fault(self) -> str | None:
+        return None
+
+    def reset_fault(self) -> None:
+        pass
+
+    def reconnect(self, resource: str | None = None) -> None:
+        pass
+
+    def close(self) -> None:
+        pass

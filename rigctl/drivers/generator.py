@@ -33,8 +33,9 @@ Output load and units (Keysight 33500B Series Operating and Service Guide,
 the generator computes the voltage it puts out from the load it is told;
 after ``*RST`` that is 50 Ω, so into a high-impedance amplifier input the
 terminals carry **twice** the programmed Vpp.  The driver is given the load
-(``FunctionGenerator.open(..., load="INF")``; :class:`~rigctl.rig_setup.Rig` passes the rig
-file's ``load``, default INF; ``load=None`` leaves the instrument's) and sends
+(``FunctionGenerator.open(..., load=50)``; default INF, the high-impedance
+input of a shaker amplifier; :class:`~rigctl.rig_setup.Rig` passes the rig
+file's ``load``; ``load=None`` leaves the instrument's setting) and sends
 ``OUTP:LOAD``, ``VOLT:UNIT VPP`` and ``VOLT:RANG:AUTO ON`` after every
 ``*RST`` (:meth:`FunctionGenerator.reset`; never at connect, so a second
 connection opened to switch the output off changes nothing else).  Amplitude
@@ -54,6 +55,8 @@ conflict* when ``|offset| + amplitude/2`` exceeds 5 V) raises
 from __future__ import annotations
 
 import math
+import threading
+import time
 
 from .adapters import VisaAdapter
 from .base import ScpiInstrument
@@ -62,6 +65,32 @@ from .properties import Setting
 FREQ_MIN, FREQ_MAX = 1e-6, 20e6
 #: What a 33500B answers to ``OUTP:LOAD?`` for INF (9.9E+37, the SCPI infinity).
 SCPI_INF = 9.9e37
+
+
+# Output state each generator (by resource) was last confirmed in, by any
+# connection to it: a manual amplifier's disable() waits for "off" here.
+_output_cond = threading.Condition()
+_output_state: dict[str, tuple[bool, float]] = {}
+
+
+def _note_output(resource: str, on: bool) -> None:
+    with _output_cond:
+        _output_state[resource] = (bool(on), time.monotonic())
+        _output_cond.notify_all()
+
+
+def wait_output_off(resource: str, timeout_s: float) -> bool:
+    """True once the generator at ``resource`` is confirmed off (at once if it is)."""
+    deadline = time.monotonic() + timeout_s
+    with _output_cond:
+        while True:
+            st = _output_state.get(resource)
+            if st is not None and not st[0]:
+                return True
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            _output_cond.wait(left)
 
 
 def _format_load(ohm: float) -> str:
@@ -136,7 +165,7 @@ class FunctionGenerator(ScpiInstrument):
     burst_cycles = Setting("BURS:NCYC", "Cycles per burst", kind=int, minimum=1,
                            maximum=100_000_000)
 
-    def __init__(self, adapter, *, load: float | str | None = None, **kw):
+    def __init__(self, adapter, *, load: float | str | None = math.inf, **kw):
         #: the load the amplitude refers to (None: leave the instrument's setting)
         self.output_load = None if load is None else parse_load(load)
         #: largest amplitude since the range was fixed (None: autoranging)
@@ -144,7 +173,7 @@ class FunctionGenerator(ScpiInstrument):
         super().__init__(adapter, **kw)
 
     @classmethod
-    def open(cls, resource: str, *, timeout_s: float = 2.0, load: float | str | None = None,
+    def open(cls, resource: str, *, timeout_s: float = 2.0, load: float | str | None = math.inf,
              **kw) -> "FunctionGenerator":
         """Open ``resource`` (e.g. ``TCPIP0::127.0.0.1::5025::SOCKET``) through pyvisa
         (``resource_manager=``: another VISA library; default pyvisa-py)."""
@@ -164,10 +193,16 @@ class FunctionGenerator(ScpiInstrument):
     def reset(self) -> None:
         """``*RST``, then the output load, ``VOLT:UNIT VPP`` and autoranging on."""
         with self._lock:
+            with _output_cond:
+                _output_state.pop(self.resource, None)    # unknown until read or set
             super().reset()
             self._prepare_output()
 
     def _write_setting(self, setting: Setting, message: str) -> None:
+        if setting is type(self).output:
+            super()._write_setting(setting, message)
+            _note_output(self.resource, message.split()[-1].upper() in ("ON", "1"))
+            return
         if setting is not type(self).amplitude:
             super()._write_setting(setting, message)
             return

@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from typing import Any
+
+import tomllib
 
 from identify.hinge import HingeParams, paper_hinge
 

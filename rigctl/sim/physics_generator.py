@@ -175,6 +175,7 @@ class FunctionGenerator:
 
     def _sweep_cycles(self, j: np.ndarray) -> np.ndarray:
         sw = self.sweep
+        assert sw is not None          # only called while a sweep is set
         t = self._sweep_t + j / self.fs
         if sw.repeat:
             k = np.floor(t / sw.time_s)
