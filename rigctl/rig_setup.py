@@ -118,14 +118,13 @@ def _merge(base: dict, over: dict) -> dict:
 
 def sim_config_data(rig: RigFile) -> dict:
     """The simulator-config keys a rig file sets: the hardware follows the sheet
-    (sensitivities, latencies, arm length; a manual amplifier at its gain, on)."""
+    (sensitivities, latencies, arm length; a manual amplifier's gain)."""
     data: dict = {"arm_length_m": rig.arm_length_m, "sensors": {}}
     for label, cal in rig.sensors.items():
         data["sensors"][label] = {"sensitivity": cal.sensitivity, "latency_s": cal.latency_s}
     amp = rig.instruments.get("amplifier")
     if amp is not None and amp.driver == "manual":
-        data["amplifier"] = {"gain_v_per_v": float(amp.gain_v_per_v or 0.0),
-                             "start_enabled": True}
+        data["amplifier"] = {"gain_v_per_v": float(amp.gain_v_per_v or 0.0)}
     return data
 
 
@@ -165,7 +164,22 @@ def start_sim(*, fast: bool, config_path=None, rig: RigFile | None = None):
     sim = SimulatedRig(cfg.rig, fast=bool(fast or cfg.sim.fast), faults=cfg.faults,
                        options=cfg.sim)
     sim.start()
+    if rig is not None and rig.manual_amplifier:
+        _operator_switches_on(sim, rig)
     return sim
+
+
+def _operator_switches_on(sim, rig: RigFile) -> None:
+    """A manual amplifier on the simulated rig: the operator's part (gain set, stage
+    on) done on the simulated amplifier's front panel, its serial protocol."""
+    from .drivers import AsciiPowerAmplifier
+
+    amp = AsciiPowerAmplifier.open(sim.resources()["amplifier"])
+    try:
+        amp.gain = float(rig.instruments["amplifier"].gain_v_per_v or 0.0)
+        amp.enable()
+    finally:
+        amp.close()
 
 
 def _accepts(fn, name: str) -> bool:

@@ -336,12 +336,13 @@ class _Reader:
             self.fail(key, "a table", v)
         return v
 
-    def done(self) -> None:
+    def only(self, keys) -> None:
+        """Refuse a key not in ``keys`` (before anything else: a typo is named as
+        such, not as the key it misspells being missing)."""
         for key in self.table:
-            if key not in self.used:
-                known = ", ".join(sorted(self.used))
+            if key not in keys:
                 raise RigFileError(f"{self.where}: unknown key {self.prefix}{key}; "
-                                   f"expected one of {known}")
+                                   f"expected one of {', '.join(keys)}")
 
 
 def sensitivity_in_si(value: float, unit: str, si_unit: str) -> float:
@@ -361,9 +362,16 @@ def _unit_choices(si_unit: str) -> str:
     return f"<V|mV|uV>/<{'|'.join(dens)}>"
 
 
-def _limits_fields() -> list[str]:
+_SENSOR_KEYS = ("channel", "model", "serial", "sensitivity", "sensitivity_unit",
+                "calibration_date", "iepe_current_ma", "coupling", "range_v", "latency_s",
+                "noise_limit")
+_INSTRUMENT_KEYS = ("driver", "address", "visa_library", "timeout_s")
+_MANUAL_KEYS = ("gain_v_per_v", "model", "serial")
+
+
+def _limits_fields() -> tuple[str, ...]:
     from .plans import Limits
-    return [f.name for f in dataclasses.fields(Limits)]
+    return tuple(f.name for f in dataclasses.fields(Limits))
 
 
 def _parse_sensor(where: str, label: str, table: Any, channels: dict[int, str]) -> SensorCal:
@@ -373,6 +381,7 @@ def _parse_sensor(where: str, label: str, table: Any, channels: dict[int, str]) 
     if not isinstance(table, dict):
         raise RigFileError(f"{where}: sensors.{label}: expected a table, got {table!r}")
     r = _Reader(where, table, f"sensors.{label}.")
+    r.only(_SENSOR_KEYS)
     quantity, si = SENSOR_QUANTITIES[label]
     channel = r.integer("channel", required=True, minimum=1)
     if channel in channels:
@@ -399,7 +408,6 @@ def _parse_sensor(where: str, label: str, table: Any, channels: dict[int, str]) 
                     channel=channel, model=r.text("model"), serial=r.text("serial"),
                     calibration_date=r.date("calibration_date"),
                     sheet_sensitivity=f"{value:g} {unit}", iepe_current_ma=iepe_ma)
-    r.done()
     return cal
 
 
@@ -411,6 +419,8 @@ def _parse_instrument(where: str, role: str, table: Any) -> InstrumentEntry:
         raise RigFileError(f"{where}: {role}: expected a table, got {table!r}")
     r = _Reader(where, table, f"{role}.")
     driver = r.text("driver", DEFAULT_DRIVERS[role])
+    r.only(_INSTRUMENT_KEYS + (("load",) if role == "generator" else ())
+           + (_MANUAL_KEYS if driver == "manual" else ()))
     names = known_drivers(role)
     if driver not in names:
         r.fail("driver", f"a {role} driver: " + ", ".join(sorted(names)), driver)
@@ -436,7 +446,6 @@ def _parse_instrument(where: str, role: str, table: Any) -> InstrumentEntry:
         if e.address:
             r.fail("address", "none for a manual amplifier (it has no remote control)",
                    e.address)
-    r.done()
     return e
 
 
@@ -447,6 +456,7 @@ def parse_rig_text(text: str, where: str = "rig file") -> RigFile:
     except tomllib.TOMLDecodeError as exc:
         raise RigFileError(f"{where}: not valid TOML: {exc}") from None
     r = _Reader(where, data, "")
+    r.only(("name", "description", "arm_length_m", "limits") + ROLES + ("sensors",))
     name = r.text("name")
     description = r.text("description")
     arm = r.number("arm_length_m", required=True, positive=True)
@@ -454,11 +464,11 @@ def parse_rig_text(text: str, where: str = "rig file") -> RigFile:
     lt = r.table_of("limits")
     if lt is not None:
         lr = _Reader(where, lt, "limits.")
+        lr.only(_limits_fields())
         for key in _limits_fields():
             v = lr.number(key, None, positive=True)
             if v is not None:
                 limits[key] = v
-        lr.done()
     instruments = {}
     for role in ROLES:
         t = r.table_of(role, required=role in REQUIRED_ROLES)
@@ -470,7 +480,6 @@ def parse_rig_text(text: str, where: str = "rig file") -> RigFile:
         r.fail("sensors", "at least one [sensors.<name>] table")
     channels: dict[int, str] = {}
     sensors = {label: _parse_sensor(where, label, t, channels) for label, t in st.items()}
-    r.done()
     return RigFile(path=where, arm_length_m=arm, instruments=instruments, sensors=sensors,
                    limits=limits, name=name, description=description, text=text)
 
