@@ -154,3 +154,59 @@ def test_the_built_in_drivers_load_and_every_role_has_a_default():
     with pytest.raises(DriverError, match="unknown driver 'nope'"):
         load_driver("nope")
     assert set(BUILTIN) <= set(drivers())
+
+
+def _args(**kw):
+    from argparse import Namespace
+    base = dict(rig=None, sim=False, fast=False, sim_config=None, instrument=None,
+                record_transcripts=None, yes=False, plan="stepped-sine", config=None)
+    base.update(kw)
+    return Namespace(**base)
+
+
+def test_the_rig_file_sets_arm_length_limits_and_addresses(tmp_path):
+    from rigctl.cli import UsageError
+    from rigctl.plans import load_plan
+    from rigctl.rig_setup import rig_from_args
+
+    p = tmp_path / "rig.toml"
+    p.write_text(_edit("arm_length_m = 0.1 ", "arm_length_m = 0.12 ",
+                       _edit("force_n = 100.0 ", "force_n = 70.0 ")))
+    plan = load_plan("stepped-sine", {"limits.force_n": 80.0}, simulated=True)
+    args = _args(rig=str(p), instrument=["generator=TCPIP0::10.0.0.9::5025::SOCKET"])
+    rig = rig_from_args(args, plan)
+    assert plan.arm_length_m == 0.12
+    assert plan.limits.force_n == 70.0                     # min(rig 70, plan 80)
+    assert plan.limits.stroke_m == 0.010
+    assert rig.resources["generator"] == "TCPIP0::10.0.0.9::5025::SOCKET"   # --instrument wins
+    assert rig.resources["digitizer"] == "TCPIP0::192.168.0.11::5025::SOCKET"
+    assert rig.sensors["force"].model == "PCB 208C03"
+    # a plan level above the rig's force limit is refused before anything is driven
+    strict = tmp_path / "strict.toml"
+    strict.write_text(_edit("force_n = 100.0 ", "force_n = 20.0 "))
+    with pytest.raises(UsageError, match="limits.force_n = 20"):
+        rig_from_args(_args(rig=str(strict)), load_plan("stepped-sine", {}, simulated=True))
+    # without an address for a required instrument: a usage error naming the key
+    noaddr = tmp_path / "noaddr.toml"
+    noaddr.write_text(_edit('address = "TCPIP0::192.168.0.11::5025::SOCKET"\n', ""))
+    with pytest.raises(UsageError, match=r"noaddr.toml: digitizer.address is not set"):
+        rig_from_args(_args(rig=str(noaddr)), load_plan("stepped-sine", {}, simulated=True))
+
+
+def test_the_simulated_rig_follows_the_rig_file_and_its_own_config_wins(tmp_path):
+    from rigctl.rig_setup import sim_data_from_args
+    from rigctl.sim.rig import load_sim_config
+
+    p = tmp_path / "rig.toml"
+    p.write_text(_edit("arm_length_m = 0.1 ", "arm_length_m = 0.15 ",
+                       _edit("sensitivity = 1.0197\nsensitivity_unit = \"mV/(m/s^2)\"",
+                             "sensitivity = 50\nsensitivity_unit = \"mV/g\"")))
+    cfg = load_sim_config(None, data=sim_data_from_args(_args(rig=str(p))))
+    assert cfg.rig.arm_length_m == 0.15
+    assert cfg.rig.sensors.acceleration.sensitivity == pytest.approx(0.05 / 9.80665)
+    assert cfg.rig.sensors.displacement.latency_s == 0.2e-3
+    own = tmp_path / "sim.toml"
+    own.write_text("arm_length_m = 0.2\n[sensors.acceleration]\nsensitivity = -1e-3\n")
+    cfg = load_sim_config(str(own), data=sim_data_from_args(_args(rig=str(p), config=str(own))))
+    assert cfg.rig.arm_length_m == 0.2 and cfg.rig.sensors.acceleration.sensitivity == -1e-3
+    assert cfg.rig.sensors.force.sensitivity == 0.0225        # still the rig file's
