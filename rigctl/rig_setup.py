@@ -132,19 +132,15 @@ def sim_data(rig: RigFile | None, config_path=None) -> dict | None:
     """The simulator config data for ``load_sim_config(config_path, data=...)``: the
     rig file's hardware with the ``config_path`` file's keys over it (None without
     a rig file: ``load_sim_config`` reads the file itself)."""
-    from .sim.rig import SimConfigError
+    from .sim.rig import load_sim_config
 
     if rig is None:
         return None
     own: dict = {}
     if config_path is not None:
-        try:
-            with open(config_path, "rb") as fh:
-                own = tomllib.load(fh)
-        except OSError as exc:
-            raise SimConfigError(f"{config_path}: cannot read: {exc.strerror or exc}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise SimConfigError(f"{config_path}: not valid TOML: {exc}") from None
+        load_sim_config(config_path)      # the file's own problems, named as without a rig file
+        with open(config_path, "rb") as fh:
+            own = tomllib.load(fh)
     return _merge(sim_config_data(rig), own)
 
 

@@ -9,8 +9,7 @@ import pytest
 
 from rigctl.drivers.registry import BUILTIN, DEFAULT_DRIVERS, DriverError, drivers, load_driver
 from rigctl.rig_setup import DEFAULT_SENSORS
-from rigctl.rigfile import (TEMPLATE, RigFileError, parse_rig_file, parse_rig_text,
-                            sensitivity_in_si)
+from rigctl.rigfile import TEMPLATE, RigFileError, parse_rig_file, parse_rig_text, sensitivity_in_si
 
 RIGCTL = str(Path(sys.executable).parent / "rigctl")
 
