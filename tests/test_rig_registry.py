@@ -93,3 +93,21 @@ def test_an_unknown_driver_name_is_a_rig_file_error():
     with pytest.raises(RigFileError, match="generator.driver: expected a generator driver: "
                                            "keysight-33500b"):
         _rig("stub-generator")
+
+
+def test_the_visa_library_is_chosen_per_instrument():
+    text = TEMPLATE.replace('visa_library = "@py"\nload', 'visa_library = "/nonexistent/libvisa.so"\nload')
+    text = text.replace('driver = "rigctl-laser"', 'driver = "rigctl-laser"\nvisa_library = "@ivi"')
+    with SimulatedRig(fast=True) as sim:
+        rig = Rig(sim.resources(), rig=parse_rig_text(text))
+        try:
+            problems = rig.connect()
+        finally:
+            rig.close()
+    # the generator asked for its own library (which is not there); the digitizer
+    # kept pyvisa-py and connected; a serial driver cannot use a VISA library
+    assert any(p.startswith("generator: cannot connect") and "/nonexistent/libvisa.so" in p
+               for p in problems), problems
+    assert any(p.startswith("laser: cannot connect") and "is not a VISA driver" in p
+               for p in problems), problems
+    assert rig.identities["digitizer"]["model"] == "SIM-DAQ5"

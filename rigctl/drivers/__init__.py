@@ -3,7 +3,8 @@
 Drivers talk to instruments through adapters (:mod:`.adapters`); settings are
 declared once as descriptors (:mod:`.properties`); failures raise the
 exceptions of :mod:`.errors`; :mod:`.transcript` records and replays the
-bytes exchanged.
+bytes exchanged; :mod:`.registry` finds a driver by the name a rig file gives
+(built-in table + ``rigctl.drivers`` entry points).
 """
 
 from .adapters import Adapter, SerialAdapter, VisaAdapter
