@@ -16,7 +16,7 @@ import sys
 
 from identify.command import Command, add_commands
 
-from .commands import check, export, info, monitor, recover, run, sim
+from .commands import check, export, info, monitor, recover, rig_template, run, sim
 from .errors import UsageError
 
 #: name -> command module, in the order ``rigctl --help`` lists them.
@@ -28,6 +28,7 @@ COMMANDS: dict[str, Command] = {
     "recover": recover,
     "run": run,
     "check": check,
+    "rig-template": rig_template,
 }
 
 

@@ -44,6 +44,7 @@ import numpy as np
 from ..drivers import RigError
 from ..level import tone, whole_cycles
 from ..plans import PlanError, load_plan
+from ..rigfile import add_rig_arguments
 from ..safety import (
     EXIT_FAULT,
     EXIT_OK,
@@ -76,6 +77,7 @@ def add_arguments(p) -> None:
                    help="loop-check generator amplitude (default 0.3 Vpp)")
     p.add_argument("--instrument", action="append", default=None, metavar="NAME=ADDRESS",
                    help="instrument address (as for rigctl run)")
+    add_rig_arguments(p)
 
 
 class _Report:
@@ -192,7 +194,7 @@ def run(args) -> int:
             raise UsageError(f"--instrument {item!r}: expected NAME=ADDRESS")
         overrides[f"instruments.{name.strip()}"] = address.strip()
     try:
-        plan = load_plan(args.plan, overrides, simulated=bool(args.sim))
+        plan = load_plan(args.plan, overrides, simulated=bool(args.sim or args.rig))
     except PlanError as exc:
         raise UsageError(str(exc)) from None
     f = float(args.frequency)
@@ -236,7 +238,7 @@ def run(args) -> int:
 
 def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
     from ..acquisition import BlockPath, Conditioner
-    from ..rig_setup import AC_CORNER_HZ, block_size_for
+    from ..rig_setup import AC_CORNER_HZ, block_size_for, drive_hint
 
     stopper = stopper or _Stopper(rig)
 
@@ -395,7 +397,7 @@ def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
         got = abs(z["drive"])
         rep.test("loop drive monitor", abs(got / want - 1) <= 0.10,
                  f"{got:.4g} V peak for {want:.4g} V commanded",
-                 f"{got:.4g} V peak for {want:.4g} V commanded (generator or monitor wiring)")
+                 f"{got:.4g} V peak for {want:.4g} V commanded ({drive_hint(got / want, rig)})")
     if "current" in z and "drive" in z and abs(z["drive"]) > 0 and abs(z["current"]) > 0:
         d = _deg(z["current"] / z["drive"])
         rep.test("loop current phase", abs(d) <= 60, f"{d:+.0f}° from the drive",

@@ -11,6 +11,7 @@ import sys
 import threading
 
 from ..errors import UsageError
+from ..rigfile import add_rig_arguments
 
 HELP = "serve the simulated instruments until Ctrl-C"
 
@@ -20,14 +21,16 @@ def add_arguments(p) -> None:
                    help="simulator config (TOML): rig physics keys, [sim] and [faults.*]")
     p.add_argument("--fast", action="store_true",
                    help="run faster than real time (a fetch computes samples on demand)")
+    add_rig_arguments(p, run_options=False)
 
 
 def run(args) -> int:
+    from ..rig_setup import sim_data_from_args
     from ..sim.faults import FaultConfigError
     from ..sim.rig import SimConfigError, SimulatedRig, load_sim_config
 
     try:
-        cfg = load_sim_config(args.config)
+        cfg = load_sim_config(args.config, data=sim_data_from_args(args))
     except SimConfigError as exc:
         raise UsageError(str(exc)) from None
     try:
