@@ -33,7 +33,7 @@ def test_rigctl_table_is_the_parser():
                if isinstance(a, argparse._SubParsersAction))
     assert list(sub.choices) == list(rigctl_cli.COMMANDS)
     assert list(rigctl_cli.COMMANDS) == ["sim", "info", "export", "monitor", "recover", "run",
-                                         "check"]
+                                         "check", "rig-template"]
     for name, command in rigctl_cli.COMMANDS.items():
         assert sub.choices[name].get_default("func") is command.run
 

@@ -53,6 +53,7 @@ def _record(dig: KeysightDaq, path) -> list:
 def test_blocks_reach_the_run_file_continuous(tmp_path, bits, swapped, indefinite):
     with _rig(indefinite) as rig:
         gen = FunctionGenerator.open(rig.resources()["generator"])
+        gen.reset()     # *RST, then OUTP:LOAD INF (the sim amplifier input is high impedance)
         gen.configure_sine(F_DRIVE, VPP)
         gen.output_on()
         dig = KeysightDaq.open(rig.resources()["keysight-daq"], real_bits=bits, swapped=swapped)
@@ -90,6 +91,7 @@ def test_blocks_reach_the_run_file_continuous(tmp_path, bits, swapped, indefinit
 def test_overload_reading_is_flagged_and_clipped():
     with _rig(False) as rig:
         gen = FunctionGenerator.open(rig.resources()["generator"])
+        gen.reset()     # *RST, then OUTP:LOAD INF (the sim amplifier input is high impedance)
         gen.configure_sine(F_DRIVE, 4.0)          # ±2 V on the drive monitor
         gen.output_on()
         dig = KeysightDaq.open(rig.resources()["keysight-daq"])
@@ -178,14 +180,14 @@ def test_meter_error_is_raised_with_its_code():
             dig.close()
 
 
-def test_a_stepped_sine_run_with_the_meters_as_the_rigs_digitizer(tmp_path, monkeypatch):
+def test_a_stepped_sine_run_with_the_meters_as_the_rigs_digitizer(tmp_path):
     """The whole run (rig set-up, level control, watchdog, run file) on the
     DMMs: IEPE sensors behind a conditioner (DC, no IEPE current); the laser
     head is an LK-G, polled by the run's monitor."""
     from rigctl.commands.run import execute
-    from rigctl.drivers.keyence_lkg import KeyenceLkg
     from rigctl.plans import load_plan
     from rigctl.rig_setup import Rig, sensors_from_sim_config
+    from rigctl.rigfile import template_rig
 
     sim = SimulatedRig(options=SimOptions(fast=True, keysight_daq=True,
                                           laser_protocol="keyence-lkg"))
@@ -195,10 +197,11 @@ def test_a_stepped_sine_run_with_the_meters_as_the_rigs_digitizer(tmp_path, monk
     sensors = sensors_from_sim_config(sim.config)
     for name in ("force", "acceleration"):
         sensors[name].coupling, sensors[name].iepe = "DC", False
-    # until the driver registry chooses drivers by name, the rig's opener is set here
-    monkeypatch.setitem(Rig.OPENERS, "digitizer", KeysightDaq)
-    monkeypatch.setitem(Rig.OPENERS, "laser", KeyenceLkg)
-    rig = Rig(res, sensors=sensors, sim=sim)
+    # the drivers chosen by registry name, as a rig file names them
+    rig_file = template_rig()
+    rig_file.instruments["digitizer"].driver = "keysight-daq"
+    rig_file.instruments["laser"].driver = "keyence-lkg"
+    rig = Rig(res, sensors=sensors, sim=sim, rig=rig_file)
     out = tmp_path / "RUN.h5"
     lines: list[str] = []
     plan = load_plan("stepped-sine", {"frequencies_hz": [30.0], "levels": [8.0], "dwell_s": 0.6,

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from rigctl import cmd_check
+from rigctl.commands import check as cmd_check
 from rigctl.drivers import TranscriptMismatch
 from rigctl.drivers.transcript import load_transcript
 from rigctl.plans import load_plan

@@ -164,7 +164,7 @@ def _args(**kw):
 
 
 def test_the_rig_file_sets_arm_length_limits_and_addresses(tmp_path):
-    from rigctl.cli import UsageError
+    from rigctl.errors import UsageError
     from rigctl.plans import load_plan
     from rigctl.rig_setup import rig_from_args
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from .scpi import Context, ScpiDevice, ScpiError, format_real
 
 # ---------------------------------------------------------------------------
