@@ -130,9 +130,9 @@ from collections import Counter  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy import signal  # noqa: E402
 
-from identify import explain as ex  # noqa: E402
-from identify.catalogue import dahl  # noqa: E402
-from identify.explain_output import build, physics_name  # noqa: E402
+from identify.explain import search as ex  # noqa: E402
+from identify.hysteresis import dahl  # noqa: E402
+from identify.explain.output import build, physics_name  # noqa: E402
 from identify.hinge import paper_hinge, restoring_force, stiffness_basis  # noqa: E402
 from identify.simulate import ExtraTerms, simulate_hinge  # noqa: E402
 from identify.synthetic import (PAPER_FREQUENCIES_HZ, SensorChain, make_stepped_sine,  # noqa: E402

@@ -33,7 +33,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 from identify.explain import explain  # noqa: E402
-from identify.explain_output import build  # noqa: E402
+from identify.explain.output import build  # noqa: E402
 from identify.fit import fit_recording  # noqa: E402
 from identify.hinge import paper_hinge  # noqa: E402
 from identify.simulate import ExtraTerms  # noqa: E402

@@ -31,6 +31,31 @@ FORM_MARGIN = 0.01
 RHO_MAX = 2.5
 
 
+def dahl(q, qd, rate, *, periodic=False):
+    """Dahl state z in [-1, 1] along the measured path,
+    dz/dq = rate*(1 - z*sign(qd)).
+
+    ``rate`` = pre-sliding stiffness over saturation moment [1/rad]: the
+    joint is elastic for about 1/rate after each reversal, then slides.
+    Between reversals the law has the closed form
+    z = s - (s - z0)*exp(-rate*s*(q - q0)), so only reversals are stepped
+    through one by one. A periodic piece is run twice and the second pass
+    kept, so its start state is the steady one.
+    """
+    if periodic:
+        return dahl(np.concatenate([q, q]), np.concatenate([qd, qd]), rate)[len(q):]
+    s = np.where(qd >= 0, 1.0, -1.0)
+    bounds = np.concatenate([[0], np.flatnonzero(s[1:] != s[:-1]) + 1, [len(q)]])
+    z = np.empty(len(q))
+    z0, q0 = 0.0, q[0]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        sg = s[a]
+        part = sg - (sg - z0) * np.exp(np.clip(-rate * sg * (q[a:b] - q0), -700, 700))
+        z[a:b] = np.clip(part, -1.0, 1.0)
+        z0, q0 = z[b - 1], q[b - 1]
+    return z
+
+
 def bouc_wen(q, qd, a, d, n, *, periodic=False):
     """Bouc-Wen state w along the path for arrays of parameter sets (a, d, n
     broadcast to shape (G,)); returns (len(q), G)."""
@@ -127,7 +152,6 @@ def iwan_radii(q):
 def state(q, qd, nl, *, periodic=False):
     """The element's state along the path for one parameter set ``nl``: a
     float (Dahl rate) or a dict with "form"."""
-    from .catalogue import dahl
     if not isinstance(nl, dict) or nl.get("form", "dahl") == "dahl":
         rate = nl if not isinstance(nl, dict) else nl["rate"]
         return dahl(q, qd, rate, periodic=periodic)

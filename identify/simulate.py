@@ -17,6 +17,7 @@ reported state, so every noise-free output sample satisfies Eq. 1 exactly.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -38,6 +39,9 @@ class ExtraTerms:
     mode_frequency_hz, mode_inertia, mode_damping_ratio: a flexible wing
         mode, a modal inertia [kg*m^2] carried by the fin through a spring
         tuned to that frequency; at low frequency it only adds inertia.
+    moments: further restoring moments, each f(theta, theta') [N*m] of the
+        state (how a physics term of identify.physics outside these fields
+        switches itself on).
     """
 
     k3: float = 0.0
@@ -49,6 +53,7 @@ class ExtraTerms:
     mode_frequency_hz: float = 0.0
     mode_inertia: float = 0.0
     mode_damping_ratio: float = 0.02
+    moments: tuple[Callable[[float, float], float], ...] = ()
 
 
 @dataclass
@@ -109,6 +114,7 @@ def simulate_hinge(
     kw = mw * (2 * np.pi * ex.mode_frequency_hz) ** 2
     cw = 2 * ex.mode_damping_ratio * np.sqrt(kw * mw) if mw > 0 else 0.0
     eta = eta_d = 0.0
+    user = ex.moments
 
     th = np.empty(n_int)
     om = np.empty(n_int)
@@ -136,6 +142,8 @@ def simulate_hinge(
         # drive: the friction logic below sees them as such.
         wing = kw * eta + cw * eta_d if mw else 0.0
         drive = m[i] - elastic(x, scale) + wing - Fh * z
+        if user:
+            drive -= sum(f(x, v) for f in user)
         th[i], om[i], st[i] = x, v, stuck
         if stuck:
             if drive > Fc or drive < -Fc:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from identify.explain import explain
-from identify.explain_output import build
+from identify.explain.output import build
 from identify.hinge import paper_hinge
 from identify.simulate import ExtraTerms
 from identify.synthetic import SensorChain, make_stepped_sine

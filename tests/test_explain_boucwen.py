@@ -12,7 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "fixtures"))
 import make_boucwen  # noqa: E402
 
 from identify.explain import explain  # noqa: E402
-from identify.explain_output import build  # noqa: E402
+from identify.explain.output import build  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from identify.explain import explain, model_from_file
-from identify.explain_output import build
+from identify.explain.output import build
 from identify.hinge import paper_hinge
 from identify.simulate import ExtraTerms
 from tests.test_explain import concealed

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from identify.explain import explain
-from identify.explain_output import build
+from identify.explain.output import build
 from identify.load import load_recording
 
 # Beside the project (../shared/datasets), or beside a worktree of it.

@@ -6,11 +6,11 @@ import struct
 import numpy as np
 import pytest
 
-from identify import explain as ex
-from identify import explain_report as rp
-from identify.explain import Model, explain
-from identify.explain_output import build
-from identify.explain_response import response_nrmse
+from identify.explain import report as rp
+from identify.explain import search as ex
+from identify.explain.output import build
+from identify.explain.response import response_nrmse
+from identify.explain.search import Model, explain
 from identify.hinge import paper_hinge
 from identify.simulate import ExtraTerms
 from identify.synthetic import SensorChain, make_stepped_sine

@@ -5,7 +5,7 @@ error is reported as rejected with its reason, never as a finding."""
 import numpy as np
 
 from identify.explain import MIN_DELAY_SAMPLES, explain
-from identify.explain_output import build
+from identify.explain.output import build
 from identify.hinge import HingeParams, paper_hinge
 from identify.simulate import ExtraTerms
 from identify.synthetic import SensorChain, make_stepped_sine

@@ -111,8 +111,8 @@ def _fit(rec, options, scratch):
 
 def _explain(rec, options, scratch):
     from ..explain import explain, model_from_file
-    from ..explain_output import build
-    from ..explain_response import response_nrmse
+    from ..explain.output import build
+    from ..explain.response import response_nrmse
     from ..load import incomplete_warning
     from ..trends import frequency_trends
     baseline = options.get("baseline") or "hinge"
@@ -130,7 +130,7 @@ def _explain(rec, options, scratch):
     if trend is not None:
         d["trends"] = [trend]
     if options.get("figures") and scratch is not None:
-        from ..explain_report import write_report
+        from ..explain.report import write_report
         write_report(rec, result, d, scratch)
     return d
 

@@ -3,67 +3,32 @@ and parameters, the final model, and the terminal summary."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-from . import explain as ex
-
-#: Catalogue name of each model term as reported.
-PHYSICS = {
-    "preload": "preload", "offset": "preload", "viscous_damping": "viscous_damping",
-    "coulomb_friction": "coulomb_friction", "freeplay": "freeplay",
-    "cubic_stiffness": "cubic_stiffness", "quadratic_damping": "quadratic_damping",
-    "hysteresis": "hysteresis", "parameter_drift": "parameter_drift",
-    "unmodelled_mode": "unmodelled_mode",
-}
+from ..physics import lookup, registered
+from . import search as ex
 
 
 def physics_name(term: str) -> str:
-    return "sensor_delay" if term.startswith("sensor_delay:") else PHYSICS.get(term, term)
+    """The catalogue name a model term is reported as."""
+    try:
+        return lookup(term).report_name(term)
+    except KeyError:
+        return term
 
 
 def term_parameters(term: str, model: ex.Model, rotational: bool) -> dict:
-    c = model.coef
     if term == "parameter_error":
         pe = model.nl.get("parameter_error", {})
         return {"off": pe.get("off", []), "summary": pe.get("summary", ""),
                 "changes": pe.get("changes", {})}
-    if term == "cubic_stiffness":
-        return {"k3": c["k3"]}
-    if term == "quadratic_damping":
-        return {"c2": c["c2"]}
-    if term == "hysteresis" and isinstance(model.nl["hysteresis"], dict):
-        nl = model.nl["hysteresis"]
-        kh = c["kh"]
-        if nl["form"] == "bouc_wen":
-            n = nl["n"]
-            return {"form": "bouc_wen", "alpha": kh, "beta_gamma": nl["a"] * kh ** (1 - n),
-                    "beta_delta": nl["d"] * kh ** (1 - n), "n": n,
-                    "model": "Bouc-Wen: z' = alpha*q' - beta*(gamma*|q'|*|z|^(n-1)*z + delta*q'*|z|^n), "
-                             "moment z (only beta*gamma and beta*delta are identifiable)"}
-        return {"form": "iwan", "k_iwan": kh, "slip_max": nl["r_max"], "density_exponent": nl["chi"],
-                "model": "Iwan/Masing: parallel Jenkins elements of equal stiffness, slip displacements "
-                         "spread over (0, slip_max] with density ~ r^density_exponent; total stiffness k_iwan"}
-    if term == "hysteresis":
-        rate = model.nl["hysteresis"]
-        return {"form": "dahl", "Fh": c["Fh"], "pre_sliding_stiffness": c["Fh"] * rate, "rate_per_unit": rate,
-                "model": "Dahl: dz/dq = rate*(1 - z*sign(q')), moment Fh*z"}
-    if term == "parameter_drift":
-        return {"stiffness_change": c["stiffness_change"]}
-    if term == "unmodelled_mode":
-        return {"frequency_hz": model.nl["unmodelled_mode"], "modal_inertia": c["mode_inertia"],
-                "damping_ratio": 0.02}
-    if term.startswith("sensor_delay:"):
-        return {"channel": term.split(":", 1)[1], "delay_s": c["delay_s"]}
-    if term == "freeplay":
-        s1, s2 = model.nl["freeplay"]
-        return {"s1": s1, "s2": s2, "K1": c["K1"], "K2": c["K2"], "K3": c["K3"]}
-    if term == "coulomb_friction":
-        return {"Fc": c["Fc"]}
-    if term == "viscous_damping":
-        return {"C1": c["C1"]}
-    if term in ("preload", "offset"):
-        return {"P": c["P"]}
-    return {}
+    try:
+        T = lookup(term)
+    except KeyError:
+        return {}
+    return T.parameters(term, model, rotational)
 
 
 def _units(rotational):
@@ -101,7 +66,7 @@ def where(pr: ex.Prepared, before: ex.Model, after: ex.Model) -> dict:
     freqs = sorted({round(float(pr.segments[piece_of_unit[k]].frequency_hz), 3) for k in chosen
                     if pr.segments[piece_of_unit[k]] is not None
                     and np.isfinite(pr.segments[piece_of_unit[k]].frequency_hz)})
-    out = {"state": f"{qr}, {vr} ({u['q']}, {u['qd']})", "segments": segs,
+    out: dict[str, Any] = {"state": f"{qr}, {vr} ({u['q']}, {u['qd']})", "segments": segs,
            "time_s": [float(min(times)), float(max(times))], "frequency_hz": freqs}
     out["state_range"] = {"q": _gain_quantiles(q, gain), "qd": _gain_quantiles(qd, gain)}
     raw = [k for k, p in enumerate(pr.ctx.pieces) if not p.periodic]
@@ -240,7 +205,7 @@ def _residual_band(pr, raw, offs, share=0.5):
     return [float(f[np.searchsorted(c, 0.5 - share / 2)]), float(f[min(np.searchsorted(c, 0.5 + share / 2), len(f) - 1)])]
 
 
-_res_cache = {}
+_res_cache: dict[str, np.ndarray] = {}
 
 
 def where_text(w) -> str:
@@ -289,7 +254,8 @@ def evidence(trial: ex.Trial, n_units: int, params: dict, runner_up=None, *, rot
     if runner_up is not None:
         text += (f"; the closest alternative, {runner_up.term.replace(':', ' on ')}, "
                  f"explains {100 * runner_up.gain:.1f} %")
-    return text + "."
+    # The term may add what its physics implies.
+    return lookup(trial.term).evidence(text + ".", params)
 
 
 def param_units(rotational: bool) -> dict:
@@ -298,11 +264,10 @@ def param_units(rotational: bool) -> dict:
         q, f, J = "rad", "N·m", "kg·m²"
     else:
         q, f, J = "m", "N", "kg"
-    return {"k3": f"{f}/{q}³", "c2": f"{f}·s²/{q}²", "Fh": f, "pre_sliding_stiffness": f"{f}/{q}",
-            "rate_per_unit": f"1/{q}", "frequency_hz": "Hz", "alpha": f"{f}/{q}", "k_iwan": f"{f}/{q}",
-            "slip_max": q, "density_exponent": "", "n": "", "modal_inertia": J, "mode_inertia": J,
-            "s1": q, "s2": q, "K1": f"{f}/{q}", "K2": f"{f}/{q}", "K3": f"{f}/{q}", "K": f"{f}/{q}",
-            "Fc": f, "C1": f"{f}·s/{q}", "P": f, "J": J}
+    out = {}
+    for t in registered():
+        out.update({k: u.format(q=q, f=f, J=J) for k, u in t.units.items()})
+    return out
 
 
 def fmt_param(name, v, units) -> str:
@@ -310,12 +275,9 @@ def fmt_param(name, v, units) -> str:
         return f"{name} = {v}"
     if not isinstance(v, (int, float, np.floating)):
         return f"{name} = {v}"
-    if name == "stiffness_change":
-        return f"stiffness change {100 * v:+.2f} % from start to end"
-    if name == "delay_s":
-        return f"delay {1e3 * v:.3f} ms"
-    if name == "damping_ratio":
-        return f"damping ratio {v:g} (assumed)"
+    for t in registered():
+        if name in t.formats:
+            return t.formats[name](float(v))
     u = units.get(name, "")
     return f"{name} = {v:.4g}" + (f" {u}" if u else "")
 

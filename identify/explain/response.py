@@ -4,49 +4,43 @@ with the recorded response."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
-from .conditioning import _hinge_channels
-from .hinge import HingeParams
-from .simulate import ExtraTerms, simulate_hinge
-from .spectral import advance as _advance
+from ..conditioning import _hinge_channels
+from ..hinge import HingeParams
+from ..physics import lookup
+from ..simulate import ExtraTerms, simulate_hinge
+from ..spectral import advance as _advance
+
+
+@dataclass
+class Setup:
+    """A simulation being set up from a model: the hinge's Eq. 3 parameters
+    (HingeParams fields), the extra physics, and a lagging channel
+    (channel, seconds) or None. Each term switches itself on in it
+    (identify.physics.Term.simulate)."""
+    hinge: dict
+    extra: ExtraTerms = field(default_factory=ExtraTerms)
+    delay: tuple | None = None
 
 
 def to_simulation(model, q_range):
     """The model as simulator parameters, or None when it cannot be
-    simulated (no positive inertia). Returns (HingeParams, ExtraTerms, delay)."""
-    c = model.coef
-    J = c.get("J", 0.0)
-    if not J > 0:
-        return None
-    if "hysteresis" in model.terms and "kh" in c:
-        # identify.simulate has the Dahl element only: a Bouc-Wen or Iwan
-        # loop is not simulated rather than simulated wrong.
-        return None
-    if "freeplay" in model.terms:
-        s1, s2 = model.nl["freeplay"]
-        K1, K2, K3 = c["K1"], c["K2"], c["K3"]
-    else:
-        # A linear stiffness: break points outside anything the record reaches.
-        lo, hi = q_range
-        span = hi - lo
-        s1, s2 = lo - 10 * span, hi + 10 * span
-        K1 = K2 = K3 = c.get("K", 0.0)
-    hp = HingeParams(K1=K1, K2=K2, K3=K3, s1=s1, s2=s2, C1=c.get("C1", 0.0),
-                     Fc=max(c.get("Fc", 0.0), 0.0), P=c.get("P", 0.0), J=J)
-    ex = ExtraTerms(k3=c.get("k3", 0.0), c2=c.get("c2", 0.0),
-                    stiffness_change=c.get("stiffness_change", 0.0))
-    if "hysteresis" in model.terms and c.get("Fh", 0.0) > 0:
-        ex.hysteresis_moment = c["Fh"]
-        ex.hysteresis_stiffness = c["Fh"] * model.nl["hysteresis"]
-    if "unmodelled_mode" in model.terms and c.get("mode_inertia", 0.0) > 0:
-        ex.mode_frequency_hz = model.nl["unmodelled_mode"]
-        ex.mode_inertia = c["mode_inertia"]
-    delay = None
+    simulated (no positive inertia, or a term the simulator cannot carry).
+    Returns (HingeParams, ExtraTerms, delay)."""
+    # Without free play: break points outside anything the record reaches.
+    lo, hi = q_range
+    span = hi - lo
+    sim = Setup(hinge=dict(K1=0.0, K2=0.0, K3=0.0, s1=lo - 10 * span, s2=hi + 10 * span, C1=0.0,
+                           Fc=0.0, P=0.0, J=0.0))
     for t in model.terms:
-        if t.startswith("sensor_delay:"):
-            delay = (t.split(":", 1)[1], c["delay_s"])
-    return hp, ex, delay
+        if not lookup(t).simulate(t, model, sim):
+            return None
+    if not sim.hinge["J"] > 0:
+        return None
+    return HingeParams(**sim.hinge), sim.extra, sim.delay
 
 
 def response_nrmse(rec, model, *, oversample=2):

@@ -37,13 +37,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import catalogue as cat
-from . import explain as ex
-from .conditioning import _hinge_channels
-from .explain_output import fmt_param, param_units, params_text, physics_name, where_text
-from .explain_response import to_simulation
-from .forcestate import _save_fig, _write_text, axis_labels
-from .simulate import simulate_hinge
+from .. import catalogue as cat
+from ..conditioning import _hinge_channels
+from ..forcestate import _save_fig, _write_text, axis_labels
+from ..simulate import simulate_hinge
+from . import search as ex
+from .output import fmt_param, param_units, params_text, physics_name, where_text
+from .response import to_simulation
 
 #: Highest harmonic shown for the averaged cycles.
 N_HARMONICS = 12
@@ -1013,7 +1013,7 @@ def plot_where(M: _Models, d: dict, path: Path) -> Path:
     raw = [k for k, p in enumerate(pr.ctx.pieces) if not p.periodic]
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(13.5, 9.0))
     offs = np.cumsum([0] + [int(p.keep.sum()) for p in pr.ctx.pieces])
-    from .explain_output import _sample_times
+    from .output import _sample_times
     colours = ["tab:green", "tab:purple", "tab:red", "tab:brown"]
     for key, colour, name in M.series():
         r = M.r[key]

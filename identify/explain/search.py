@@ -25,14 +25,17 @@ unresolved, are set aside.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy import optimize
 
-from . import catalogue as cat
-from .breakpoints import BreakpointProblem
-from .conditioning import _hinge_channels, classify_segments, hinge_data
-from .errors import RecordingError
+from .. import catalogue as cat
+from ..breakpoints import BreakpointProblem
+from ..conditioning import _hinge_channels, classify_segments, hinge_data
+from ..errors import RecordingError
+from ..physics import N_SE, Term, Terms, lookup, registered
+from ..physics.decoys import DECOYS
 
 #: Smallest mean relative reduction of held-out error over units that counts.
 MIN_GAIN = 0.03
@@ -62,25 +65,24 @@ def model_from_file(path, *, fixed=False) -> Model:
     --json`` (its "final" entry) or by hand:
     {"terms": [...], "parameters": {column: value}, "nonlinear_parameters": {term: value}}
     or {"model": "hinge_eq3", "parameters": {"K1": .., ..., "J": ..}}."""
-    from .modelfile import read_model_file
+    from ..modelfile import read_model_file
     d = read_model_file(path)
     p = d["parameters"]
+    nl: dict[str, Any] = {}
     if d.get("model") == "hinge_eq3" or "terms" not in d:
         need = ("K1", "K2", "K3", "s1", "s2", "C1", "Fc", "P", "J")
         missing = [k for k in need if k not in p]
         if missing:
             raise RecordingError(path, f"hinge_eq3 model lacks parameter(s) {', '.join(missing)}")
         terms = list(_EQ3_TERMS)
-        nl = {"freeplay": (float(p["s1"]), float(p["s2"]))}
+        nl["freeplay"] = (float(p["s1"]), float(p["s2"]))
         coef = {k: float(p[k]) for k in ("J", "P", "C1", "Fc", "K1", "K2", "K3")}
     else:
         terms = []
         for t in d["terms"]:
-            if t not in cat.BASELINES["hinge"] + cat.BASELINES["linear"] and t not in {
-                    x.name for x in cat.LEFT_OUT} and not str(t).startswith("sensor_delay"):
+            if not _known_term(str(t)):
                 raise RecordingError(path, f"unknown model term {t!r}")
             terms.append(t)
-        nl = {}
         for k, v in d.get("nonlinear_parameters", {}).items():
             if isinstance(v, dict):
                 nl[k] = v
@@ -91,6 +93,14 @@ def model_from_file(path, *, fixed=False) -> Model:
     if fixed:
         m.fixed = dict(coef)
     return m
+
+
+def _known_term(name: str) -> bool:
+    """A registered physics term (a decoy names none)."""
+    try:
+        return not lookup(name).name.startswith("decoy:")
+    except KeyError:
+        return False
 
 
 @dataclass
@@ -104,19 +114,19 @@ class Prepared:
     segments: list         # segment of each piece
     channels: tuple
     source: str
-    rec: object = None
-    plan: list = None
+    rec: Any = None
+    plan: list | None = None
     #: Weight of each kept sample: one over its unit's baseline misfit, so
     #: every segment counts alike whatever its level (None before the
     #: baseline is fitted).
-    w: np.ndarray = None
+    w: np.ndarray | None = None
     shifted: dict = field(default_factory=dict)   # channel -> pieces with it advanced
 
 
 def prepare(rec) -> Prepared:
     segments = [s for s in classify_segments(rec) if s.kind != "rest"]
     fs = rec.sample_rate_hz
-    plan = []
+    plan: list[tuple[str, Any]] = []
     for s in segments:
         if s.kind == "sine" and s.n_samples * s.frequency_hz / fs >= 3:
             plan.append(("sine", s))
@@ -132,18 +142,18 @@ def prepare(rec) -> Prepared:
     ctx.scales = (max(float(np.max(np.abs(ctx.stack("q")))), 1e-300),
                   max(float(np.max(np.abs(ctx.stack("qd")))), 1e-300))
     # Units: each periodic piece is one; a raw piece is cut into blocks.
-    unit = []
+    units = []
     nu = 0
     for p in pieces:
         n = int(p.keep.sum())
         if p.periodic:
-            unit.append(np.full(n, nu))
+            units.append(np.full(n, nu))
             nu += 1
         else:
             nb = max(2, min(BLOCKS_PER_RECORD, n // 200))
-            unit.append(nu + (np.arange(n) * nb) // n)
+            units.append(nu + (np.arange(n) * nb) // n)
             nu += nb
-    unit = np.concatenate(unit)
+    unit = np.concatenate(units)
     n_folds = min(MAX_FOLDS, nu)
     perm = np.random.default_rng(0).permutation(nu)
     fold_of_unit = np.empty(nu, int)
@@ -157,9 +167,9 @@ def _pieces(rec, plan, keeps=None):
     """States of every planned piece: averaged cycles of sine segments, raw
     stretches otherwise. ``keeps`` reuses the masks of an earlier call, so a
     perturbed recording is compared sample for sample."""
-    from .cycles import stack_cycles
-    from .cyclestates import Deriver, reversal_mask
-    from .spectral import noise_floor
+    from ..cycles import stack_cycles
+    from ..cyclestates import Deriver, reversal_mask
+    from ..spectral import noise_floor
 
     fs = rec.sample_rate_hz
     ch, _ = _hinge_channels(rec)
@@ -287,20 +297,14 @@ def _update_context(pr, m):
     columns are built from."""
     ctx = pr.ctx
     c = m.coef
+    parts = [lookup(t) for t in m.terms]
     el, sl = [], []
     for p in ctx.pieces:
-        q = p.q
-        if "freeplay" in m.terms:
-            s1, s2 = m.nl["freeplay"]
-            a, b, cc = cat.stiffness_basis(q, s1, s2)
-            e = c["K1"] * a + c["K2"] * b + c["K3"] * cc
-            k = np.where(q < s1, c["K1"], np.where(q < s2, c["K2"], c["K3"]))
-        else:
-            e = c.get("K", 0.0) * q
-            k = np.full_like(q, c.get("K", 0.0))
-        if "cubic_stiffness" in m.terms:
-            e = e + c["k3"] * q ** 3
-            k = k + 3 * c["k3"] * q ** 2
+        e, k = np.zeros_like(p.q), np.zeros_like(p.q)
+        for t, name in zip(parts, m.terms):
+            part = t.elastic(c, m.nl.get(name), p.q)
+            if part is not None:
+                e, k = e + part[0], k + part[1]
         el.append(e)
         sl.append(k)
     ctx.elastic, ctx.slope = el, sl
@@ -427,24 +431,11 @@ def sign_flip_p(d, *, n_draws=20000, seed=0):
 
 
 def candidates(pr: Prepared, model: Model):
+    """(model name, grid) of every term the search tries on ``model``, in
+    the registry's order: the baseline physics a weaker baseline lacks, then
+    the left-out physics, the built-in terms first."""
     have = set(model.terms)
-    out = []
-    for term in cat.BASELINE_TERMS:
-        if term.name in have or (term.name == "preload" and "offset" in have):
-            continue
-        if term.name == "freeplay" and "linear_stiffness" not in have:
-            continue
-        out.append((term.name, None))
-    for term in cat.LEFT_OUT:
-        if term.name not in have:
-            out.append((term.name, term.grid))
-            if term.name == "hysteresis":
-                # The richer loop shapes, chosen over Dahl by held-out evidence.
-                out += [(term.name, "bouc_wen"), (term.name, "iwan")]
-    if not any(t.startswith("sensor_delay:") for t in have):
-        for chn in pr.channels:
-            out.append((f"sensor_delay:{chn}", None))
-    return out
+    return [c for t in registered() for c in t.candidates(have, pr.channels)]
 
 
 #: Shift used for the numerical derivative of the model with respect to a
@@ -458,7 +449,7 @@ def _shifted_pieces(pr, channel):
     if channel not in pr.shifted:
         from dataclasses import replace
         rec = pr.rec
-        from .spectral import advance
+        from ..spectral import advance
         adv = advance(rec.channels[channel], DELAY_STEP_SAMPLES)
         shifted = replace(rec, channels={**rec.channels, channel: adv})
         pr.shifted[channel] = _pieces(shifted, pr.plan, keeps=[p.keep for p in pr.ctx.pieces])[0]
@@ -485,16 +476,13 @@ def delay_column(pr, model, channel):
 
 def try_term(pr, model, term, grid, base_unit):
     m = model.copy()
+    T = lookup(term)
     if term.startswith("sensor_delay:"):
         pr.ctx.delay_cols[term] = delay_column(pr, model, term.split(":", 1)[1])
-    if term == "freeplay":
-        m.terms = [t for t in m.terms if t != "linear_stiffness"] + ["freeplay"]
-    else:
-        m.terms.append(term)
-    if term == "parameter_drift":
-        c = model.coef
-        m.nl[term] = {"breaks": model.nl.get("freeplay") if "freeplay" in model.terms else None,
-                      **{k: float(c[k]) for k in ("K1", "K2", "K3", "K", "k3") if k in c}}
+    m.terms = T.add_to(m.terms, term)
+    nl0 = T.start_nl(model)
+    if nl0 is not None:
+        m.nl[term] = nl0
     at_edge = False
     if isinstance(grid, str):
         m.nl[term], at_edge = _search_family(pr, m, term, grid)
@@ -513,79 +501,19 @@ def try_term(pr, model, term, grid, base_unit):
     return tr
 
 
-#: Terms whose coefficient must be positive to be the physics they name: a
-#: saturating friction element, a mass and a quadratic damper all dissipate
-#: or carry energy one way.
-_POSITIVE = {"hysteresis": "Fh", "unmodelled_mode": "mode_inertia", "quadratic_damping": "c2",
-             "coulomb_friction": "Fc"}
-
-
-#: A coefficient "differs" when it does so by this many jackknife standard
-#: errors (the folds are few, so this is about a one-sided 1 % level for a
-#: t distribution with 7 degrees of freedom).
-N_SE = 3.0
-#: Smallest share of the kept samples in each of the three free-play regions
-#: for its stiffnesses and break points to be resolved by the data.
-MIN_REGION_SHARE = 0.02
-#: Smallest delay that counts, in sample periods: anti-alias chains differ in
-#: group delay by fractions of a sample (a sigma-delta filter against a
-#: linear-phase FIR, a laser's own filter), which a delay term would take up.
-MIN_DELAY_SAMPLES = 0.1
-
-
 def validity(pr, term, m, folds):
     """Why the fitted ``term`` is not the physics it names, or None when its
-    parameters are physical and resolved by the data: a freeplay needs a
-    softer gap between stiffer sides, all stiffnesses non-negative, and
-    samples in all three regions; a cubic term must not make the local
-    stiffness negative where the record goes; a delay must exceed both its
-    uncertainty and what the sample rate resolves."""
+    parameters are physical and resolved by the data: its sign constraint,
+    then the term's own rule (identify.physics). Refitting the model's own
+    parameters is no physics and has no such rule."""
+    if term == "parameter_error":
+        return None
     c = m.coef
-    key = _POSITIVE.get(term)
-    if term == "hysteresis" and "kh" in c:
-        key = "kh"
+    T = lookup(term)
+    key = T.positive_coef(c)
     if key is not None and not c.get(key, 0.0) > 0:
         return f"its {key} = {c.get(key, 0.0):.3g} is not positive, so it is not {term}"
-    se = lambda f: jackknife_se(f, c, folds)
-    if term == "freeplay":
-        K = {k: c[k] for k in ("K1", "K2", "K3")}
-        for k, v in K.items():
-            if v < 0:
-                return f"it needs a negative stiffness ({k} = {v:.4g})"
-        for k in ("K1", "K3"):
-            d = K[k] - K["K2"]
-            if not d > N_SE * se(lambda cc, k=k: cc[k] - cc["K2"]):
-                return (f"its stiffnesses do not make a gap: {k} - K2 = {d:.3g} is not positive "
-                        f"beyond {N_SE:g} standard errors (K1, K2, K3 = {K['K1']:.4g}, "
-                        f"{K['K2']:.4g}, {K['K3']:.4g})")
-        s1, s2 = m.nl["freeplay"]
-        q = pr.ctx.stack("q")
-        share = [np.mean(q < s1), np.mean((q >= s1) & (q < s2)), np.mean(q >= s2)]
-        if min(share) < MIN_REGION_SHARE:
-            return (f"the data do not resolve its gap {s1:.4g}..{s2:.4g}: "
-                    f"{100 * min(share):.1f} % of the samples lie in its least visited region")
-    if term == "cubic_stiffness":
-        q = pr.ctx.stack("q")
-        qq = np.array([q.min(), q.max()]) ** 2
-        base = min(v for k, v in c.items() if k in ("K", "K1", "K2", "K3"))
-
-        def low(cc):
-            b = min(v for k, v in cc.items() if k in ("K", "K1", "K2", "K3"))
-            return b + 3 * cc["k3"] * qq.max() if cc["k3"] < 0 else b
-        if low(c) < -N_SE * se(low) and low(c) < 0 <= base:
-            return f"it makes the local stiffness negative ({low(c):.4g}) inside the recorded range"
-    if term.startswith("sensor_delay:"):
-        tau = c["delay_s"]
-        fs = pr.rec.sample_rate_hz
-        if abs(tau) < MIN_DELAY_SAMPLES / fs:
-            return (f"its delay {1e3 * tau:.4f} ms is below {MIN_DELAY_SAMPLES:g} sample period "
-                    f"({1e3 * MIN_DELAY_SAMPLES / fs:.4f} ms), which differences between anti-alias "
-                    "chains can produce")
-        e = se(lambda cc: cc["delay_s"])
-        if abs(tau) < N_SE * e:
-            return (f"its delay {1e3 * tau:.4f} ms is within {N_SE:g} standard errors "
-                    f"({1e3 * e:.4f} ms) of zero")
-    return None
+    return T.validity(pr, term, m, lambda f: jackknife_se(f, c, folds))
 
 
 def _trial(term, m, um, base_unit):
@@ -621,7 +549,7 @@ def _search_nl(pr, m, term, grid):
 
 def _band_2d(p, Z):
     """Columns of Z (samples x sets) through the piece's analysis band."""
-    from .spectral import band_gain
+    from ..spectral import band_gain
     n = Z.shape[0]
     if p.periodic:
         F = np.fft.rfft(Z, axis=0)
@@ -636,7 +564,7 @@ def _band_2d(p, Z):
 def _score_sets(pr, X0, A, Xw, r0, w, sets, cache_key=None):
     """Profiled in-sample cost reduction of each parameter set of a
     hysteresis form (its element stiffness must come out positive)."""
-    from . import hysteresis as hy
+    from .. import hysteresis as hy
     ctx = pr.ctx
     cuts = _search_cuts(pr)
     sub = _search_subset(pr, cuts)
@@ -701,7 +629,7 @@ def _search_family(pr, m, term, form):
     element stiffness only), then two finer local grids around the best.
     Returns the parameter set and whether the optimum lies on the edge of
     the searched range."""
-    from . import hysteresis as hy
+    from .. import hysteresis as hy
     ctx = pr.ctx
     q_all = ctx.stack("q")
     q_scale = float(np.std(q_all)) or 1.0
@@ -746,7 +674,7 @@ def _search_family(pr, m, term, form):
 def _prefer_simple(ok):
     """Of several accepted hysteresis forms keep one: Dahl unless a richer
     form gains FORM_MARGIN more held-out error."""
-    from .hysteresis import FORM_MARGIN
+    from ..hysteresis import FORM_MARGIN
     hys = [t for t in ok if t.term == "hysteresis"]
     if len(hys) < 2:
         return ok
@@ -764,7 +692,7 @@ def _beat_decoys(pr, model, trials, cur_unit):
     if not any(t.accepted for t in trials):
         return
     best, name = -np.inf, None
-    for d in cat.DECOYS:
+    for d in DECOYS:
         m = model.copy()
         m.terms.append(d)
         m = fit(pr, m)
@@ -782,12 +710,7 @@ def _beat_decoys(pr, model, trials, cur_unit):
 def _complexity(t):
     """Nonlinear parameters a candidate searched: 0 for a plain column set,
     1 for one searched parameter, 2 or more for the richer hysteresis forms."""
-    nl = t.model.nl.get(t.term)
-    if t.term == "parameter_drift" or nl is None:
-        return 0
-    if isinstance(nl, dict):
-        return 2
-    return 1
+    return lookup(t.term).complexity(t.model.nl.get(t.term))
 
 
 def _occam(ok):
@@ -795,7 +718,7 @@ def _occam(ok):
     margin of its held-out gain is preferred: a saturating hysteresis
     element that slips at once is Coulomb friction, and the data do not
     tell them apart."""
-    from .hysteresis import FORM_MARGIN
+    from ..hysteresis import FORM_MARGIN
     best = max(ok, key=lambda t: t.gain)
     close = [t for t in ok if t.gain >= best.gain - FORM_MARGIN]
     c = min(_complexity(t) for t in close)
@@ -817,7 +740,13 @@ class Result:
 
 def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
     pr = prepare(rec)
-    model = Model(list(cat.BASELINES[baseline])) if isinstance(baseline, str) else baseline
+    if isinstance(baseline, str):
+        model = Model(list(cat.BASELINES[baseline]))
+    elif isinstance(baseline, (Term, Terms)):
+        # A composition of terms (identify.physics), e.g. HINGE + CUBIC_STIFFNESS.
+        model = Model(list((baseline + Terms()).names))
+    else:
+        model = baseline
     model = fit(pr, model)
     # Weights from the baseline's in-sample misfit per unit, then refit.
     mse_u = unit_mse(pr, residual(pr, model))
@@ -997,10 +926,8 @@ def _without(pr, model, term, base=None):
         m.coef = {}
         return fit(pr, m)
     m = model.copy()
-    m.terms = [t for t in m.terms if t != term]
+    m.terms = lookup(term).remove_from(m.terms, term)
     m.nl.pop(term, None)
-    if term == "freeplay" and "linear_stiffness" not in m.terms:
-        m.terms.append("linear_stiffness")
     m.coef = {}
     return fit(pr, m)
 
