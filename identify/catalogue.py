@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import fft as sfft
 
 from .physics import lookup
 from .physics.baseline import HINGE, LINEAR
@@ -36,23 +37,45 @@ class Piece:
     time_s: float           # mid time of the piece in the recording
     segment: int            # index into the prepared segment list
     keep: np.ndarray        # samples fit for comparison
+    #: Spectra of the piece's own states, by id: a term searched on a grid
+    #: (a mode's frequency) filters the same state once per grid point.
+    _spectra: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    #: Band gains on the cosine-transform bins, by length.
+    _dct_gain: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def filt(self, x, H):
         """x through the transfer function H(f), periodically or on a mirror
         extension."""
-        if self.periodic:
-            n_fft = len(x)
-            X = np.fft.rfft(x)
-        else:
-            n_fft = 2 * len(x)
-            X = np.fft.rfft(np.concatenate([x, x[::-1]]))
+        n_fft = len(x) if self.periodic else 2 * len(x)
+        own = any(x is a for a in (self.q, self.qd, self.qdd, self.load))
+        X = self._spectra.get(id(x)) if own else None
+        if X is None:
+            X = np.fft.rfft(x if self.periodic else np.concatenate([x, x[::-1]]))
+            if own:
+                self._spectra[id(x)] = X
         f = np.fft.rfftfreq(n_fft, 1.0 / self.rate_hz)
         return np.fft.irfft(X * H(f), n_fft)[:len(x)]
 
     def in_band(self, x):
-        """A pointwise nonlinear column through the analysis band, as the
-        recording went through it: model and recording compared alike."""
-        return self.filt(x, lambda f: band_gain(f, self.edge_hz))
+        """A pointwise nonlinear column (or the columns of a 2-D array)
+        through the analysis band, as the recording went through it: model
+        and recording compared alike.
+
+        On a raw piece the band's gain is real and even, so filtering the
+        mirror extension is a cosine transform (DCT-II, gain, its inverse)
+        of the piece itself: half the work of the two transforms of twice
+        its length, with the same result."""
+        if self.periodic:
+            X = np.fft.rfft(x, axis=0)
+            g = band_gain(np.fft.rfftfreq(len(x), 1.0 / self.rate_hz), self.edge_hz)
+            return np.fft.irfft(X * (g[:, None] if x.ndim == 2 else g), len(x), axis=0)
+        n = len(x)
+        g = self._dct_gain.get(n)
+        if g is None:
+            # Bin k of the cosine transform is frequency k*fs/(2n), as in the
+            # transform of the mirror extension (whose bin n is zero).
+            g = self._dct_gain[n] = band_gain(np.arange(n) * self.rate_hz / (2 * n), self.edge_hz)
+        return sfft.idct(sfft.dct(x, type=2, axis=0) * (g[:, None] if x.ndim == 2 else g), type=2, axis=0)
 
 
 @dataclass

@@ -272,17 +272,12 @@ def _search_breaks(pr, m, start=None):
         s = BreakpointProblem(st["q"], st["qd"], st["qdd"], pr.y).search()
         start = (s.s1, s.s2)
     s1, s2 = start
-
-    w = pr.w if pr.w is not None else np.ones(len(pr.y))
+    profiled = profiled_cost(pr, m, "freeplay")
 
     def cost(z):
         if z[1] <= z[0]:
             return np.inf
-        mm = m.copy()
-        mm.nl["freeplay"] = tuple(z)
-        X, _ = design(pr, mm)
-        r = pr.y - X @ solve(X, pr.y, pr.w)
-        return r @ (w * r)
+        return profiled(tuple(z))
 
     gap = s2 - s1
     res = optimize.minimize(cost, [s1, s2], method="Nelder-Mead",
@@ -290,6 +285,31 @@ def _search_breaks(pr, m, start=None):
                                          initial_simplex=[[s1, s2], [s1 + 0.02 * gap, s2],
                                                           [s1, s2 + 0.02 * gap]]))
     return tuple(float(v) for v in res.x)
+
+
+def profiled_cost(pr, m, term):
+    """The weighted in-sample cost of ``m`` refitted, as a function of
+    ``term``'s nonlinear value. The other terms' columns and their normal
+    equations do not change with it: they are built once, and each value
+    costs only its own columns (through the band, if pointwise) and their
+    products with the rest."""
+    w = pr.w if pr.w is not None else np.ones(len(pr.y))
+    rest = m.copy()
+    rest.terms = [t for t in m.terms if t != term]
+    X0 = design(pr, rest)[0] if rest.terms else np.empty((len(pr.y), 0))
+    Xw0 = X0 * w[:, None]
+    A00, b0 = Xw0.T @ X0, Xw0.T @ pr.y
+    p = X0.shape[1]
+
+    def cost(nl):
+        F = np.column_stack(list(cat.columns(term, pr.ctx, nl).values()))
+        Fw = F * w[:, None]
+        A01 = Xw0.T @ F
+        A = np.block([[A00, A01], [A01.T, Fw.T @ F]])
+        th = solve_normal(A, np.concatenate([b0, Fw.T @ pr.y]))
+        r = pr.y - X0 @ th[:p] - F @ th[p:]
+        return float(r @ (w * r))
+    return cost
 
 
 def _update_context(pr, m):
@@ -530,14 +550,7 @@ def _trial(term, m, um, base_unit):
 def _search_nl(pr, m, term, grid):
     """The nonlinear parameter by in-sample cost on a log grid, refined
     between the neighbours of the best grid point."""
-    w = pr.w if pr.w is not None else np.ones(len(pr.y))
-
-    def cost(g):
-        m.nl[term] = g
-        X, _ = design(pr, m)
-        r = pr.y - X @ solve(X, pr.y, pr.w)
-        return r @ (w * r)
-
+    cost = profiled_cost(pr, m, term)
     costs = [cost(g) for g in grid]
     k = int(np.argmin(costs))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
@@ -545,20 +558,6 @@ def _search_nl(pr, m, term, grid):
                                    bounds=(np.log(lo), np.log(hi)), method="bounded",
                                    options={"xatol": 1e-3})
     return float(np.exp(res.x))
-
-
-def _band_2d(p, Z):
-    """Columns of Z (samples x sets) through the piece's analysis band."""
-    from ..spectral import band_gain
-    n = Z.shape[0]
-    if p.periodic:
-        F = np.fft.rfft(Z, axis=0)
-        n_fft = n
-    else:
-        F = np.fft.rfft(np.concatenate([Z, Z[::-1]]), axis=0)
-        n_fft = 2 * n
-    f = np.fft.rfftfreq(n_fft, 1.0 / p.rate_hz)
-    return np.fft.irfft(F * band_gain(f, p.edge_hz)[:, None], n_fft, axis=0)[:n]
 
 
 def _score_sets(pr, X0, A, Xw, r0, w, sets, cache_key=None):
@@ -582,8 +581,8 @@ def _score_sets(pr, X0, A, Xw, r0, w, sets, cache_key=None):
         if Zc is not None:
             Z = Zc[:, c0:c0 + len(part)].astype(float)
         else:
-            Z = np.concatenate([_band_2d(p, hy.grid_states(p.q[:c], p.qd[:c], part,
-                                                             periodic=p.periodic))[p.keep[:c]]
+            Z = np.concatenate([p.in_band(hy.grid_states(p.q[:c], p.qd[:c], part,
+                                                         periodic=p.periodic))[p.keep[:c]]
                                 for p, c in zip(ctx.pieces, cuts) if c])
             parts.append(Z.astype(np.float32))
         Zp = Z - X0 @ solve_normal(A, Xw.T @ Z)
