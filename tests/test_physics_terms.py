@@ -166,3 +166,28 @@ def test_baseline_given_as_a_composition():
     assert d["baseline"]["terms"] == ["inertia", "preload", "viscous_damping", "coulomb_friction",
                                       "freeplay"]
     assert d["findings"] == []
+
+
+def test_a_new_builtin_term_is_one_new_module(tmp_path, monkeypatch):
+    """A module dropped into identify/physics/ is found with no edit
+    elsewhere (here a folder added to the package's path)."""
+    import sys
+
+    import identify.physics as physics
+    from identify.physics.registry import discover
+    (tmp_path / "zz_backlash.py").write_text(textwrap.dedent("""
+        from identify.physics import Term
+
+        class Backlash(Term):
+            name = "backlash_spring"
+            pointwise = True
+
+            def columns(self, p, nl, ctx, k, name):
+                return {"kb": p.q * abs(p.q)}
+
+        BACKLASH = Backlash()
+        """))
+    monkeypatch.setattr(physics, "__path__", [*physics.__path__, str(tmp_path)])
+    monkeypatch.delitem(sys.modules, "identify.physics.zz_backlash", raising=False)
+    found = discover((physics.__path__, "identify.physics"), known=registered())
+    assert [t.name for t in found] == ["backlash_spring"]

@@ -1,7 +1,9 @@
-"""Where ``identify explain`` finds its physics terms: the built-in list,
-then every term registered through the entry-point group ``identify.physics``
-(a user's own terms, in their own package, with no edit of this product),
-then any registered at run time with ``register``.
+"""Where ``identify explain`` finds its physics terms: the built-in list
+(which fixes the search order), then any further module-level Term of a
+module in this package (a new built-in term is one new file), then every
+term registered through the entry-point group ``identify.physics`` (a
+user's own terms, in their own package, with no edit of this product), then
+any registered at run time with ``register``.
 
 An entry point names a Term, a Terms composition, or a callable returning
 either, e.g. in the user's pyproject.toml::
@@ -46,7 +48,33 @@ def _builtin() -> Terms:
            + SENSOR_DELAY)
     for d in DECOY_TERMS:
         out = out + d
+    # A further built-in term is one new module here, with no edit elsewhere.
+    for t in discover(_package_where(), known=out):
+        out = out + t
     return out
+
+
+def _package_where() -> tuple[list[str], str]:
+    from . import __path__ as path
+    return list(path), __package__ or "identify.physics"
+
+
+def discover(where: tuple[list[str], str], known: Terms = Terms()) -> list[Term]:
+    """Every module-level Term instance of the modules in ``where`` (the
+    package's folders and its name) that is not ``known``, modules in name
+    order, terms in the order each module defines them."""
+    import importlib
+    import pkgutil
+    path, package = where
+    found: list[Term] = []
+    for info in sorted(pkgutil.iter_modules(path), key=lambda i: i.name):
+        if info.name in ("term", "registry"):
+            continue
+        mod = importlib.import_module(f"{package}.{info.name}")
+        for obj in vars(mod).values():
+            if isinstance(obj, Term) and obj not in known.terms and obj not in found:
+                found.append(obj)
+    return found
 
 
 def register(*terms: Term | Terms) -> None:
