@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .bandfit import BandProblem, shift
+from .blas import single_threaded_blas
 from .breakpoints import BreakpointProblem, Solution
 from .conditioning import _hinge_channels, classify_segments
 from .cycles import stack_cycles
@@ -80,6 +81,7 @@ class GroupData:
     derivers: list
     masks: list
     absolute: bool
+    _kept: list | None = field(default=None, repr=False, compare=False)
 
     def noise(self):
         """Per-sample regressor noise (co)variances, for bias compensation."""
@@ -89,17 +91,51 @@ class GroupData:
                 out[k].append(np.full(m.sum(), d.cov[k]))
         return {k: np.concatenate(v) for k, v in out.items()}
 
+    def kept_cycles(self) -> list:
+        """Per segment, the states q, qd, qdd, load of every single cycle at
+        the samples the fit keeps, side by side: (n_cycles, 4 * n_kept). The
+        states are linear in the cycles, so a bootstrap replicate's states
+        are one weighted sum of these rows per segment."""
+        if self._kept is None:
+            self._kept = [np.hstack([d.cycle_states()[k][:, m] for k in _STATE_KEYS])
+                          for d, m in zip(self.derivers, self.masks)]
+        return self._kept
+
     def arrays(self, weights=None, offsets=None):
-        q, qd, qdd, load, seg = [], [], [], [], []
+        """Pooled states q, qd, qdd, load and each sample's segment index, of
+        the averaged cycles or (``weights``: per segment, a weight per
+        cycle) of one bootstrap replicate."""
+        if weights is not None:
+            return self.replicate_arrays([weights], offsets)[0]
+        parts = []
         for k, (d, m) in enumerate(zip(self.derivers, self.masks)):
-            s = d.states(None if weights is None else weights[k])
+            s = d.states()
             off = 0.0 if offsets is None else offsets[k]
-            q.append(s.q[m] + off)
-            qd.append(s.qd[m])
-            qdd.append(s.qdd[m])
-            load.append(s.load[m])
-            seg.append(np.full(m.sum(), k))
-        return tuple(np.concatenate(v) for v in (q, qd, qdd, load, seg))
+            parts.append((s.q[m] + off, s.qd[m], s.qdd[m], s.load[m], np.full(m.sum(), k)))
+        return tuple(np.concatenate(v) for v in zip(*parts))
+
+    def replicate_arrays(self, replicates, offsets=None) -> list[tuple]:
+        """``arrays(weights=w)`` for each ``w`` in ``replicates``, in one
+        matrix product per segment (each segment's cycle states are read
+        once for all replicates, not once per replicate)."""
+        if not replicates:
+            return []
+        per_seg = []
+        for k, C in enumerate(self.kept_cycles()):
+            W = np.array([np.asarray(w[k], float) for w in replicates])
+            X = (W / W.sum(axis=1, keepdims=True)) @ C
+            per_seg.append(np.split(X, 4, axis=1))
+        seg = np.concatenate([np.full(C.shape[1] // 4, k) for k, C in enumerate(self.kept_cycles())])
+        off = 0.0 if offsets is None else np.asarray(offsets, float)[seg]
+        out = []
+        for r in range(len(replicates)):
+            q, qd, qdd, load = (np.concatenate([p[j][r] for p in per_seg]) for j in range(4))
+            out.append((q + off, qd, qdd, load, seg))
+        return out
+
+
+#: Keys of Deriver.cycle_states in the order GroupData.arrays returns them.
+_STATE_KEYS = ("q_wide", "qd", "qdd", "load")
 
 
 #: Analysis band edge of the fit, as a fraction of the sample rate. The
@@ -215,6 +251,9 @@ def fit_group(gd: GroupData, source, *, label="", n_boot=100, seed=0, fixed_J=No
 #: Records shorter than this are classified and cycle-stacked in one process
 #: (forking and pickling the stacks back would cost more than it saves).
 PARALLEL_MIN_SAMPLES = 200_000
+#: Grid refinements of a bootstrap replicate's break points (each narrows
+#: the grid step by 3/14; no simplex polish).
+REPLICATE_REFINE = 6
 #: Bootstrap replicates per task handed to a worker process.
 _CHUNK = 10
 #: What forked workers read: per job (GroupData, fixed_J, noise).
@@ -336,13 +375,13 @@ def _replicates(shared, pt, ws):
     sol, sol_band, offsets = pt.sol1, pt.sol, pt.offsets
     hw = 0.15 * (sol.s2 - sol.s1) + 1e-12
     out = []
-    for w in ws:
-        q, qd, qdd, load, seg = gd.arrays(weights=w)
-        if offsets is not None:
-            q = q + offsets[seg]
+    for q, qd, qdd, load, seg in gd.replicate_arrays(ws, offsets):
         try:
+            # Grid refinement to 1e-3 of the window instead of the simplex
+            # polish the point estimate gets: the replicates then differ from
+            # polished ones by ~1e-4 of their spread, at a fifth of the cost.
             b = BreakpointProblem(q, qd, qdd, load, fixed_J=fixed_J, noise=noise).search(
-                window=(sol.s1, sol.s2, hw), refine=3)
+                window=(sol.s1, sol.s2, hw), refine=REPLICATE_REFINE, polish=False)
         except ValueError:
             out.append(None)
             continue
@@ -411,6 +450,12 @@ def fit_recording(rec, *, n_boot=100, seed=0, fixed_J=None, warnings=(), workers
 
     ``workers``: processes for the bootstrap (None: :func:`default_workers`);
     the result does not depend on it."""
+    with single_threaded_blas():
+        return _fit_recording(rec, n_boot=n_boot, seed=seed, fixed_J=fixed_J, warnings=warnings,
+                              workers=workers)
+
+
+def _fit_recording(rec, *, n_boot, seed, fixed_J, warnings, workers) -> FitReport:
     # The hinge channels (latency undone, tip to hinge) are computed once and
     # shared by the classification and every group.
     ch, rotational = _hinge_channels(rec)
@@ -441,10 +486,8 @@ def fit_recording(rec, *, n_boot=100, seed=0, fixed_J=None, warnings=(), workers
     seeds = [seed + i for i in range(len(gds))] + [seed + 99]
     if n_boot > 0:
         # Per-cycle states, once, before any worker forks (each replicate is
-        # then a weighted sum of them).
-        for gd in gds:
-            for d in gd.derivers:
-                d.cycle_states()
+        # then a weighted sum of them); the pooled group reuses the groups'.
+        pooled._kept = [c for gd in gds for c in gd.kept_cycles()]
     if n_workers > 1:
         # One pool for every group's point estimate, then every replicate.
         shared = [(gd, fixed_J, gd.noise()) for gd in all_gds]

@@ -6,7 +6,7 @@ excitation frequency measured from the data rather than trusted from a plan.
 from __future__ import annotations
 
 import numpy as np
-from scipy import optimize, signal
+from scipy import optimize
 
 from .recording import Segment
 
@@ -156,6 +156,8 @@ def _split_steps(x, fs, step_frac):
     if np.median(np.abs(per - np.median(per))) > 0.1 * np.median(per):
         return [(0, n - 1)]
     amp = np.array([np.sqrt(np.mean(xc[a:b] ** 2)) for a, b in zip(up[:-1], up[1:])])
+    from scipy import signal  # only when a record has no segment table: a slow import
+
     med_per = signal.medfilt(per, 5)
     med_amp = signal.medfilt(amp, 5)
     cuts = []
