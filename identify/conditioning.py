@@ -47,8 +47,12 @@ _ROT = {"force": "moment", "displacement": "angle", "velocity": "angular_velocit
         "acceleration": "angular_acceleration"}
 
 
-def _hinge_channels(rec: Recording):
-    """Channels in one coordinate system: rotational if possible."""
+def hinge_channels(rec: Recording) -> tuple[dict[str, np.ndarray], bool]:
+    """The recording's channels in one coordinate system, rotational if
+    possible (tip to hinge with the arm length, documented sensor latencies
+    undone), keyed moment/angle/angular_velocity/angular_acceleration, and
+    whether they are rotational. One fit computes these once and hands them
+    to every step that needs them."""
     ch = rec.channels
     L = rec.arm_length_m
     has_rot = any(k in ch for k in _ROT.values())
@@ -69,6 +73,10 @@ def _hinge_channels(rec: Recording):
     return out, rotational
 
 
+# merge: remove once cli/explain import hinge_channels
+_hinge_channels = hinge_channels
+
+
 def _undo_latency(rec, name, x):
     """A sensor's documented latency (calibration ``latency_s``, e.g. a laser
     head's processing delay) is undone before the channels are combined: a
@@ -87,7 +95,7 @@ def classify_segments(rec: Recording, load: np.ndarray | None = None, *,
     records; the result is the same)."""
     fs = rec.sample_rate_hz
     if load is None:
-        ch, _ = _hinge_channels(rec)
+        ch, _ = hinge_channels(rec)
         if "moment" not in ch:
             raise RecordingError(rec.source, "needs a force or moment column")
         load = ch["moment"]
@@ -128,7 +136,7 @@ def hinge_data(rec: Recording, *, band_hz: float | None = None, highpass_hz: flo
     floors are equal. That keeps noise off the rate near velocity reversals,
     where it would bias the friction estimate.
     """
-    ch, rotational = _hinge_channels(rec)
+    ch, rotational = hinge_channels(rec)
     fs = rec.sample_rate_hz
     if "moment" not in ch:
         raise RecordingError(rec.source, "needs a force or moment column")

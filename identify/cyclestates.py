@@ -174,7 +174,7 @@ class Deriver:
                            derived=self.derived, cov=self.cov)
 
 
-def reversal_mask(cs: CycleStates, *, rel_rate=0.02, n_sigma=4.0, guard_periods=0.3,
+def keep_away_from_reversals(cs: CycleStates, *, rel_rate=0.02, n_sigma=4.0, guard_periods=0.3,
                   aa_samples=3) -> np.ndarray:
     """Samples of an averaged cycle that are fit for the Eq. 3 fit: the rate
     is clearly away from zero and no reversal (or stick) lies within the
@@ -191,3 +191,7 @@ def reversal_mask(cs: CycleStates, *, rel_rate=0.02, n_sigma=4.0, guard_periods=
     ext = np.concatenate([near[-guard:], near, near[:guard]]).astype(float)
     near = np.convolve(ext, k, mode="valid") > 0
     return ~near
+
+
+# merge: remove once explain imports keep_away_from_reversals
+reversal_mask = keep_away_from_reversals

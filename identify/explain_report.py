@@ -39,10 +39,12 @@ import numpy as np
 
 from . import catalogue as cat
 from . import explain as ex
+from .atomic import write_text_atomic as _write_text
 from .conditioning import _hinge_channels
 from .explain_output import fmt_param, param_units, params_text, physics_name, where_text
 from .explain_response import to_simulation
-from .forcestate import _save_fig, _write_text, axis_labels
+from .figures import save_figure
+from .forcestate import axis_labels
 from .simulate import simulate_hinge
 
 #: Highest harmonic shown for the averaged cycles.
@@ -333,7 +335,7 @@ def plot_residual_map(M: _Models, path: Path) -> Path:
         note += "; dotted: free-play gap $s_1$, $s_2$"
     fig.text(0.5, 0.94, note, ha="center", fontsize=9, color="0.25")
     fig.subplots_adjust(left=0.06, right=0.94, top=0.87, bottom=0.065)
-    return _save_fig(fig, path)
+    return save_figure(fig, path)
 
 
 # --------------------------------------------------------------------------
@@ -440,7 +442,7 @@ def plot_residual_time(M: _Models, path: Path) -> Path:
     fig.subplots_adjust(left=0.07, right=0.98, top=1 - 0.75 / H,
                         bottom=(0.75 if by_freq else (1.3 if rotated else 0.9)) / H,
                         hspace=0.62 if rotated else 0.45)
-    return _save_fig(fig, path)
+    return save_figure(fig, path)
 
 
 # --------------------------------------------------------------------------
@@ -593,7 +595,7 @@ def plot_residual_spectrum(M: _Models, path: Path) -> Path:
     fig.text(0.5, 0.895, textwrap.fill(note, width=int(W * 15.5)), ha="center", va="center",
              fontsize=8.8, color="0.25")
     fig.subplots_adjust(left=0.07 if npan > 1 else 0.1, right=0.98, top=0.78, bottom=0.11, wspace=0.3)
-    return _save_fig(fig, path)
+    return save_figure(fig, path)
 
 
 # --------------------------------------------------------------------------
@@ -706,7 +708,7 @@ def plot_response(M: _Models, rec, path: Path, d: dict | None = None) -> Path:
         ax.text(0.5, 0.5, f"Response check not possible:\n{problem}.", ha="center", va="center",
                 fontsize=13, transform=ax.transAxes)
         ax.set_axis_off()
-        return _save_fig(fig, path)
+        return save_figure(fig, path)
 
     fs = rec.sample_rate_hz
     ref = ch[ref_name]
@@ -820,7 +822,7 @@ def plot_response(M: _Models, rec, path: Path, d: dict | None = None) -> Path:
     fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=9, frameon=False)
     fig.subplots_adjust(left=0.07, right=0.985, top=1 - 1.25 / H, bottom=0.85 / H, hspace=0.5,
                         wspace=0.2)
-    return _save_fig(fig, path)
+    return save_figure(fig, path)
 
 
 # --------------------------------------------------------------------------
@@ -1050,7 +1052,7 @@ def plot_where(M: _Models, d: dict, path: Path) -> Path:
     ax2.legend(fontsize=9, loc="upper right")
     fig.suptitle(f"Where the findings lie in time and frequency (residual {lab['f_name']})", fontsize=12.5)
     fig.subplots_adjust(left=0.08, right=0.98, top=0.92, bottom=0.07, hspace=0.3)
-    return _save_fig(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_hysteresis_loop(M: _Models, d: dict, path: Path) -> Path:
@@ -1085,7 +1087,7 @@ def plot_hysteresis_loop(M: _Models, d: dict, path: Path) -> Path:
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=9)
     fig.subplots_adjust(left=0.11, right=0.97, top=0.92, bottom=0.1)
-    return _save_fig(fig, path)
+    return save_figure(fig, path)
 
 
 def write_report(rec, result: ex.Result, d: dict, out_dir) -> list[Path]:

@@ -22,12 +22,17 @@ import numpy as np
 from .bandfit import BandProblem, shift
 from .blas import single_threaded_blas
 from .breakpoints import BreakpointProblem, Solution
-from .conditioning import _hinge_channels, classify_segments
+from .conditioning import classify_segments, hinge_channels
 from .cycles import stack_cycles
-from .cyclestates import Deriver, reversal_mask
+from .cyclestates import Deriver, keep_away_from_reversals
 from .errors import RecordingError
-from .hinge import (PARAMETER_NAMES, ROTATIONAL_UNITS, TRANSLATIONAL_UNITS, HingeParams,
-                    restoring_force)
+from .hinge import (
+    PARAMETER_NAMES,
+    ROTATIONAL_UNITS,
+    TRANSLATIONAL_UNITS,
+    HingeParams,
+    restoring_force,
+)
 from .spectral import noise_floor
 
 #: Fewest samples per excitation cycle a sine segment needs to be fitted.
@@ -161,7 +166,7 @@ def prepare(rec, segments, channels=None) -> GroupData:
     """Cycle stacks and state derivers of ``segments``; ``channels``: the
     recording's hinge channels when the caller has them already (one fit
     prepares every frequency group from the same ones)."""
-    ch = channels if channels is not None else _hinge_channels(rec)[0]
+    ch = channels if channels is not None else hinge_channels(rec)[0]
     derivers, masks = [], []
     for seg in segments:
         stack = stack_cycles(ch, rec.sample_rate_hz, seg, seg.frequency_hz)
@@ -172,7 +177,7 @@ def prepare(rec, segments, channels=None) -> GroupData:
         floors = {k: noise_floor(v[seg.slice()]) for k, v in ch.items()}
         d = Deriver(stack, floors, edge_hz=fit_edge_hz(stack.rate_hz, stack.frequency_hz))
         derivers.append(d)
-        masks.append(reversal_mask(d.states()))
+        masks.append(keep_away_from_reversals(d.states()))
     absolute = "angle" in ch
     return GroupData(derivers=derivers, masks=masks, absolute=absolute)
 
@@ -458,7 +463,7 @@ def fit_recording(rec, *, n_boot=100, seed=0, fixed_J=None, warnings=(), workers
 def _fit_recording(rec, *, n_boot, seed, fixed_J, warnings, workers) -> FitReport:
     # The hinge channels (latency undone, tip to hinge) are computed once and
     # shared by the classification and every group.
-    ch, rotational = _hinge_channels(rec)
+    ch, rotational = hinge_channels(rec)
     n_workers = default_workers() if workers is None else max(1, int(workers))
     segments = classify_segments(rec, ch.get("moment"), workers=n_workers,
                                  min_parallel=PARALLEL_MIN_SAMPLES)

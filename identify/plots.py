@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from .conditioning import hinge_data
-from .forcestate import _save_fig, axis_labels
+from .figures import save_figure
+from .forcestate import axis_labels
 from .hinge import restoring_force
 
 #: The parameters shown against frequency, in panel order.
@@ -166,7 +167,7 @@ def _frequency_figure(S: _Segments, row, path: Path) -> Path:
                fontsize=8.5, frameon=False)
     fig.subplots_adjust(left=0.065, right=0.985, bottom=0.6 / H, top=1 - (head + 0.25) / H,
                         hspace=0.42, wspace=0.17)
-    return _save_fig(fig, path)
+    return save_figure(fig, path)
 
 
 def _stuck_spans(qd, floor, min_len=3):
@@ -252,7 +253,7 @@ def _overview_figure(S: _Segments, path: Path) -> Path:
                  f"{lab['f_name']}, one cycle per level, and the parameters against frequency",
                  fontsize=12)
     fig.subplots_adjust(left=0.06, right=0.98, top=0.93, bottom=0.06)
-    return _save_fig(fig, path)
+    return save_figure(fig, path)
 
 
 def fit_figures(rec, report, out_dir) -> list[Path]:

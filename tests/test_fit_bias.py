@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.signal import savgol_filter
 
-from identify.conditioning import _hinge_channels
+from identify.conditioning import hinge_channels
 from identify.fit import fit_recording
 from identify.hinge import TABLE1, paper_hinge, stiffness_basis
 from identify.synthetic import SensorChain, make_stepped_sine
@@ -21,7 +21,7 @@ def hard_recording():
 def naive_fit(rec, f0, truth):
     """What a straightforward restoring-force fit does: Savitzky-Golay rate
     from the laser, sign of that rate, every sample, true break points."""
-    ch, _ = _hinge_channels(rec)
+    ch, _ = hinge_channels(rec)
     fs = rec.sample_rate_hz
     sel = np.zeros(rec.n_samples, bool)
     for s in rec.segments:

@@ -186,10 +186,11 @@ def summary(d: dict) -> str:
 def trend_figures(d: dict, out_dir) -> list:
     import matplotlib
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from pathlib import Path
 
-    from ..atomic import write_atomic
+    import matplotlib.pyplot as plt
+
+    from ..figures import save_figure
     out = []
     x = d["x"]
     for p, r in d["parameters"].items():
@@ -215,7 +216,6 @@ def trend_figures(d: dict, out_dir) -> list:
         ax.legend(fontsize=8)
         fig.tight_layout()
         target = Path(out_dir) / f"trend_{p}.png"
-        write_atomic(target, lambda tmp: fig.savefig(tmp, format="png", dpi=100), make_parents=True)
-        plt.close(fig)
+        save_figure(fig, target, dpi=100)
         out.append(target)
     return out

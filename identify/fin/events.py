@@ -12,7 +12,6 @@ iteration once its branch is right). sign(φ̇) is set-valued at φ̇ = 0
 
 from __future__ import annotations
 
-
 from ..hinge import HingeParams
 
 SLIP_POS, SLIP_NEG, STICK = 1, -1, 0

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..figures import save_figure
+
 
 def _plt():
     import matplotlib
@@ -36,8 +38,7 @@ def mac_grid(linear: dict, path: Path):
             ax.set_title(f"{tag}, hinge {k}")
     fig.colorbar(im, ax=axes, shrink=0.6, label="MAC (w DOF)")
     fig.suptitle("MAC, reduced model (1 + 6 modes) vs full FE model; red: diagonal < 0.9 or off-diagonal > 0.1")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110, make_parents=False)
 
 
 def level_dependence(random: dict, linear: dict, path: Path, extra: dict | None = None):
@@ -65,8 +66,7 @@ def level_dependence(random: dict, linear: dict, path: Path, extra: dict | None 
                 transform=ax.transAxes, va="top", fontsize=8)
     ax.set_title("Fig. 17 analogue: first frequency against input level, A clamped")
     ax.legend(fontsize=8)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110, make_parents=False)
 
 
 def sweeps(runs: list, path: Path):
@@ -83,8 +83,7 @@ def sweeps(runs: list, path: Path):
         ax.set_ylabel("tip w amplitude, m")
         ax.legend(fontsize=8)
     fig.suptitle("Fig. 2 analogue: stepped sine up and down, A clamped")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110, make_parents=False)
 
 
 def tip_sine(series, nrmse, path: Path):
@@ -104,5 +103,4 @@ def tip_sine(series, nrmse, path: Path):
     a3.set_ylabel("hinge rotation φ, rad")
     a3.set_xlabel("time, s")
     a3.legend(fontsize=8)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110, make_parents=False)

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..figures import save_figure
+
 
 @dataclass
 class EMAResult:
@@ -80,8 +82,4 @@ def stabilisation_figure(res: EMAResult, freq_hz, H, path):
     a.legend(fontsize=8, loc="upper left")
     a.set_title("stabilisation diagram (sdypy-EMA LSCF)", fontsize=10)
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".part" + path.suffix)
-    fig.savefig(tmp, dpi=110)
-    tmp.replace(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110, make_parents=False)

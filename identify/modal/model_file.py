@@ -16,12 +16,12 @@ elements (``elements`` = 0-based element numbers, ``region`` = a box
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
+import tomllib
 
 from ..structure.errors import ModelError
 from ..structure.importers import load_mtx, load_op4, read_mtx

@@ -8,18 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ..figures import save_figure
+
 
 def _mpl():
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
-
-
-def _save(fig, path: Path):
-    tmp = path.with_name(path.stem + ".part" + path.suffix)
-    fig.savefig(tmp, dpi=110)
-    tmp.replace(path)
 
 
 def model_mobility(K, M, eta, rows, ref, freq_hz, lam=None, phi=None):
@@ -79,8 +75,7 @@ def update_figures(out, folder: Path) -> list[Path]:
     axes[-1, 0].set_xlabel("frequency [Hz]")
     fig.tight_layout()
     p = folder / "mobility.png"
-    _save(fig, p)
-    plt.close(fig)
+    save_figure(fig, p, dpi=110, make_parents=False)
     paths.append(p)
 
     # mode shapes at the measured points; analytical/improved over the whole mesh when it has coordinates
@@ -130,8 +125,7 @@ def update_figures(out, folder: Path) -> list[Path]:
         fig.suptitle("mode shapes: analytical / measured (" + out.json["measured_modes_by"] + ") / improved", fontsize=10)
         fig.tight_layout()
         p = folder / "mode_shapes.png"
-        _save(fig, p)
-        plt.close(fig)
+        save_figure(fig, p, dpi=110, make_parents=False)
         paths.append(p)
 
     if out.ema is not None:
@@ -150,7 +144,6 @@ def update_figures(out, folder: Path) -> list[Path]:
     a.legend(fontsize=7, ncol=3)
     fig.tight_layout()
     p = folder / "iterations.png"
-    _save(fig, p)
-    plt.close(fig)
+    save_figure(fig, p, dpi=110, make_parents=False)
     paths.append(p)
     return paths

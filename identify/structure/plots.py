@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..figures import save_figure
+
 
 def _w_at_nodes(sub, u):
     """Transverse displacement (component 3, else the largest translation) per node."""
@@ -55,9 +57,7 @@ def mode_shapes_figure(coupled, shapes: dict, freqs_hz, path: Path, n_modes=6):
         ax.axis("off")
     fig.colorbar(pc, ax=axes, shrink=0.6, label="w / max|w| (element mean)")
     fig.suptitle("Coupled mode shapes, recovered by Eq. 26")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110, make_parents=False)
 
 
 def mac_figure(M: np.ndarray, path: Path, xlabel="Craig–Bampton mode", ylabel="full-model mode"):
@@ -79,6 +79,4 @@ def mac_figure(M: np.ndarray, path: Path, xlabel="Craig–Bampton mode", ylabel=
     ax.set_title("MAC over all physical DOF")
     fig.colorbar(im, ax=ax)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110, make_parents=False)
