@@ -6,9 +6,14 @@ from hypothesis import strategies as st
 
 from rigctl.drivers import (AmplifierStatus, AsciiPowerAmplifier, FunctionGenerator,
                             InstrumentError, PowerAmplifier, SettingOutOfRange)
+from rigctl.sim.config import ShakerConfig
 from rigctl.sim.serial_protocol import OVERLONG, LineFramer
 
 from sim_stub import StubPhysics, make_rig, shared_rig  # noqa: F401
+
+#: Coil resistance of the simulated shaker (ShakerConfig default; the stub physics
+#: draws voltage / 2 ohm too).
+COIL_OHM = ShakerConfig().coil_resistance_ohm
 
 
 @pytest.fixture
@@ -24,16 +29,25 @@ def amp(shared_rig):
         a.close()
 
 
-def test_driver_boundary_is_the_power_amplifier_interface():
-    assert issubclass(AsciiPowerAmplifier, PowerAmplifier)
-    missing = PowerAmplifier.__abstractmethods__ - set(dir(AsciiPowerAmplifier))
-    assert not missing
-
-    class Incomplete(PowerAmplifier):
-        pass
-
-    with pytest.raises(TypeError):
-        Incomplete()
+def test_every_interface_operation_works_through_the_ascii_driver(amp):
+    # What the engine and the safety code rely on: each operation of the
+    # PowerAmplifier interface, through the ASCII driver, does its job on the
+    # simulated amplifier. A new interface operation must be added here.
+    assert isinstance(amp, PowerAmplifier)
+    exercised = {"identify", "enable", "disable", "enabled", "gain", "current", "voltage", "status",
+                 "fault", "reset_fault", "reconnect", "close"}
+    assert set(PowerAmplifier.__abstractmethods__) == exercised
+    assert amp.identify().model == "SIM-PA100"
+    amp.gain = 3.0
+    amp.enable()
+    assert amp.enabled is True and amp.gain == 3.0
+    assert amp.status() == AmplifierStatus(True, None) and amp.fault() is None
+    amp.reset_fault()                         # no fault latched: output stays as it was
+    assert amp.fault() is None
+    amp.disable()
+    assert amp.enabled is False and amp.current() == 0.0 and amp.voltage() == 0.0
+    amp.reconnect()                           # same resource, a new session
+    assert amp.identify().model == "SIM-PA100" and amp.enabled is False and amp.gain == 3.0
 
 
 def test_identify_enable_gain_readback(amp, shared_rig):
@@ -69,7 +83,12 @@ def test_current_and_voltage_follow_the_drive(amp, shared_rig):
         d.abort()
         d.close()
         assert amp.voltage() == pytest.approx(2.0, abs=0.05)
-        assert abs(amp.current()) > 0.0
+        # The reading is the simulated amplifier's own current, and that is
+        # Ohm's law through the coil once the armature has settled on the DC
+        # drive (back-EMF only from what is left of its motion).
+        i = amp.current()
+        assert i == pytest.approx(shared_rig.physics.amplifier_state()["current_a"], abs=0.01)
+        assert i == pytest.approx(amp.voltage() / COIL_OHM, rel=0.2)
     finally:
         gen.output = False
         gen.close()

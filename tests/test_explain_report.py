@@ -8,6 +8,7 @@ import pytest
 
 from identify import explain as ex
 from identify import explain_report as rp
+from identify.conditioning import hinge_channels
 from identify.explain import Model, explain
 from identify.explain_output import build
 from identify.explain_response import response_nrmse
@@ -67,7 +68,23 @@ def null(tmp_path_factory):
 def test_finding_report_files(cubic):
     out, res, d, paths = cubic
     check_files(out, paths)
-    assert paths[3].stat().st_size > 40_000        # the response was simulated and drawn
+    # What response.png draws is a simulation: each model (baseline and the
+    # one with the found term), driven by the recorded moment over the
+    # strongest segment, gives back the recorded rotation to within a few
+    # times the 1 % sensor noise (a blank or message figure has no such curve).
+    rec = small(ExtraTerms(k3=20000.0))
+    ch, _ = hinge_channels(rec)
+    seg = max((s for s in rec.segments if s.kind != "rest"), key=lambda s: np.std(ch["moment"][s.slice()]))
+    first, last = seg.first, seg.last
+    ref = ch["angle"]
+    q_range = (float(ref.min()), float(ref.max()))
+    err = {}
+    for name, model in (("baseline", res.baseline), ("final", res.final)):
+        sim, why = rp._simulate(rec, model, ch["moment"], ref, "angle", first, last, q_range)
+        assert why is None and sim is not None and len(sim) == seg.n_samples, why
+        rec_seg = ref[first:last + 1]
+        err[name] = float(np.sqrt(np.mean((sim - rec_seg) ** 2)) / np.std(rec_seg))
+    assert max(err.values()) < 0.05, err
 
 
 def test_finding_summary_names_physics_and_parameter(cubic):

@@ -4,7 +4,6 @@ overflows are recorded and raised, never spliced or dropped silently."""
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -321,5 +320,7 @@ def test_summary_json_is_plain(tmp_path):
     w.start()
     w.put(block(0, 10))
     s = w.close()
-    json.dumps(vars(s))
-    assert s.first_counter == 0 and s.blocks == 1 and not math.isnan(s.samples)
+    # Plain JSON: it round-trips to the same values, every field a JSON type.
+    assert json.loads(json.dumps(vars(s))) == vars(s)
+    assert s.first_counter == 0 and s.blocks == 1 and s.samples == 10
+    assert s.status == "complete" and s.errors == [] and s.path == str(tmp_path / "s.h5")
