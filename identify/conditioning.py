@@ -67,7 +67,7 @@ def hinge_channels(rec: Recording) -> tuple[dict[str, np.ndarray], bool]:
         if name not in ch or (not rotational and name == rot):
             continue
         x = _undo_latency(rec, name, np.asarray(ch[name], float))
-        if rotational and name == tr:
+        if rotational and name == tr and L is not None:  # rotational from tip channels: L given
             x = x * (L if tr == "force" else 1.0 / L)  # theta = x/L, M = F*L
         out[rot] = x
     return out, rotational

@@ -96,7 +96,8 @@ def segments_from_labels(labels, source, *, where=None) -> list[Segment]:
     labels = labels.astype(np.int64)
     starts = np.concatenate(([0], np.flatnonzero(np.diff(labels)) + 1))
     ends = np.concatenate((starts[1:] - 1, [labels.size - 1]))
-    segments, seen = [], {}
+    segments: list[Segment] = []
+    seen: dict[int, int] = {}
     for first, last in zip(starts.tolist(), ends.tolist()):
         label = int(labels[first])
         if label == REST_LABEL:
@@ -263,7 +264,7 @@ def read_csv(path, *, sample_rate_hz=None) -> Recording:
     if data.shape[1] != len(columns):
         raise RecordingError(path, f"header has {len(columns)} columns, the rows have {data.shape[1]}")
 
-    line_cache = []
+    line_cache: list[str] = []
 
     def where(i):
         if not line_cache:
@@ -292,10 +293,10 @@ def read_csv(path, *, sample_rate_hz=None) -> Recording:
                   0.5 * float(np.median(np.diff(t))) if t.size > 1 else 0.0)
         rate, start = uniform_time_base(t, path, where=where, resolution=res)
         span = t[-1] - t[0]
-        for value, what in ((stated, "metadata sample_rate_hz"), (sample_rate_hz, "the sample_rate_hz argument")):
-            if value is not None:
-                check_rate_agreement(rate, value, path, what, span, res)
-                rate = value  # a stated rate is exact, the column only rounded
+        for given, what in ((stated, "metadata sample_rate_hz"), (sample_rate_hz, "the sample_rate_hz argument")):
+            if given is not None:
+                check_rate_agreement(rate, given, path, what, span, res)
+                rate = given  # a stated rate is exact, the column only rounded
     elif stated is not None:
         rate = stated
         if sample_rate_hz is not None:

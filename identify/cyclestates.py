@@ -74,7 +74,7 @@ class Deriver:
         self.sig = sig
         f0 = stack.frequency_hz
         edge = edge_hz or 0.4 * rate
-        self.derived = ()
+        self.derived: tuple[str, ...] = ()
         w, winv = self.w, self.winv
         if "angle" in have and "angular_acceleration" in have:
             wc = np.sqrt(max(sig["angular_acceleration"], 1e-300) / max(sig["angle"], 1e-300))

@@ -47,7 +47,9 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy import signal
@@ -55,7 +57,6 @@ from scipy.integrate import solve_ivp
 from scipy.interpolate import make_interp_spline
 
 from .recording import Recording, Segment
-
 
 # --------------------------------------------------------------------------
 # Physics
@@ -104,7 +105,9 @@ class FormHinge:
         """From a :class:`~identify.hinge.HingeParams` (or a dict) plus form options."""
         d = p.as_dict() if hasattr(p, "as_dict") else dict(p)
         keys = ("K1", "K2", "K3", "s1", "s2", "C1", "Fc", "P", "J")
-        return cls(**{k: float(d[k]) for k in keys}, **form)
+        # Any: the values are floats, the form options of several types.
+        values: dict[str, Any] = {k: float(d[k]) for k in keys}
+        return cls(**values, **form)
 
 
 FRICTION_LAWS = ("coulomb", "stiction", "stribeck", "tanh", "arctan")
@@ -310,10 +313,7 @@ def integrate(h: FormHinge, drive, t_grid, *, concealed: Concealed | None = None
         elif state == 0:
             hold = h.static
 
-            def breakaway(tt, yy):
-                return abs(ph.stuck_drive(tt, yy, drive)) - hold
-            breakaway.terminal = True
-            breakaway.direction = 1
+            breakaway = _Event(lambda tt, yy: abs(ph.stuck_drive(tt, yy, drive)) - hold, direction=1)
             if abs(ph.stuck_drive(t, y, drive)) > hold:
                 state = 1 if ph.stuck_drive(t, y, drive) > 0 else -1
                 continue
@@ -324,10 +324,8 @@ def integrate(h: FormHinge, drive, t_grid, *, concealed: Concealed | None = None
         else:
             d = state
 
-            def reversal(tt, yy, d=d):
-                return d * yy[1] + vscale
-            reversal.terminal = True
-            reversal.direction = -1
+            # Used within this span only, so the closure's d is this span's.
+            reversal = _Event(lambda tt, yy: d * yy[1] + vscale, direction=-1)
             sol = solve_ivp(lambda tt, yy: ph.rhs(tt, yy, drive, d), (t, t_stop), y, method="DOP853",
                             t_eval=te_ext, events=reversal, rtol=rtol, atol=_atol(h, ph.n))
             ev = sol.t_events[0]
@@ -368,6 +366,19 @@ def _max_step(drive):
     return getattr(drive, "max_step", np.inf)
 
 
+class _Event:
+    """A terminal ``solve_ivp`` event: the function, stopping the
+    integration where it crosses zero in ``direction``."""
+
+    terminal = True
+
+    def __init__(self, fn: Callable[[float, np.ndarray], float], direction: int):
+        self.fn, self.direction = fn, direction
+
+    def __call__(self, t, y):
+        return self.fn(t, y)
+
+
 # --------------------------------------------------------------------------
 # Excitations
 # --------------------------------------------------------------------------
@@ -377,13 +388,13 @@ class Drive:
     """A drive moment as a function of time (``vector``: numpy, any shape),
     with the plan of its segments: (index, kind, t_first, t_last, f, level)."""
 
-    vector: object
+    vector: Callable[[Any], Any]
     duration_s: float
     segments: list
     breaks: list
     max_step: float = np.inf
     #: Fast pure-float version for the integrator (None: use ``vector``).
-    scalar: object = None
+    scalar: Callable[[float], float] | None = None
 
     def __call__(self, t):
         if self.scalar is not None:
@@ -596,7 +607,7 @@ def simulate(h: FormHinge, drive: Drive, *, sample_rate_hz=5000.0, oversample=8,
            "velocity": ("angular_velocity", L or 1.0),
            "acceleration": ("angular_acceleration", L or 1.0)}
     labels = np.full(n_out, -1)
-    segs = []
+    segs: list[Segment] = []
     for k, kind, ta, tb, f, lev in drive.segments:
         first, last = int(np.ceil(ta * fs)), min(int(np.floor(tb * fs)) - 1, n_out - 1)
         labels[first:last + 1] = len(segs)

@@ -26,8 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .csvfile import (check_rate_agreement, labels_from_segments, segments_from_labels,
-                      uniform_time_base)
+from .csvfile import (
+    check_rate_agreement,
+    labels_from_segments,
+    segments_from_labels,
+    uniform_time_base,
+)
 from .errors import RecordingError
 from .recording import CHANNEL_UNITS, Recording
 from .units import COLUMN_NAMES, conversion
@@ -49,7 +53,7 @@ class MapEntry:
 
 def parse_channel_map(text: str, source="channel map") -> list[MapEntry]:
     """Entries of ``quantity=VAR*scale[unit],...``; errors name the entry."""
-    entries = []
+    entries: list[MapEntry] = []
     for raw in text.split(","):
         if not raw.strip():
             continue
@@ -229,6 +233,7 @@ def read_mat(path, channel_map: str, sample_rate_hz=None) -> Recording:
         if e.column == "segment":
             segments = segments_from_labels(x * e.scale, path)
             continue
+        assert e.unit is not None  # parse_channel_map demands one on every non-segment entry
         conv = conversion(e.column, e.unit, path)
         si = x * (e.scale * conv.factor)
         if conv.quantity == "time":

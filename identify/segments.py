@@ -108,7 +108,7 @@ def detect_segments(force, fs: float, *, rest_frac: float = 0.05,
         # (merged into the piece that follows).
         while len(pieces) > 1 and pieces[-1][1] - pieces[-1][0] < min_len:
             pieces.pop()
-        merged = []
+        merged: list[tuple[int, int]] = []
         for a, b in pieces:
             if merged and merged[-1][1] - merged[-1][0] < min_len:
                 a = merged.pop()[0]

@@ -66,4 +66,4 @@ def finished(out_dir: Path, sha256: str, opt_key: str) -> bool:
     not a result: it is tried again (the file may have been fixed, the worker
     that died may not die again)."""
     res = load_result(out_dir, sha256, opt_key)
-    return bool(res) and res.get("status") == "ok" and res.get("options_key") == opt_key
+    return res is not None and res.get("status") == "ok" and res.get("options_key") == opt_key

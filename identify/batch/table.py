@@ -79,7 +79,7 @@ def explain_rows(result: dict) -> list[dict]:
 def rows_of(index: int, path: str, res: dict, result_file: str, product_version: str) -> list[dict]:
     base = {"run_index": index, "path": path, "sha256": res.get("sha256"),
             "status": res.get("status"), "reason": res.get("reason", "")}
-    body = [{}]
+    body: list[dict] = [{}]
     if res.get("status") == "ok":
         r = res.get("result") or {}
         if res["do"] == "fit":
@@ -108,10 +108,10 @@ def _column_type(values):
 def normalise(rows: list[dict]) -> dict:
     """Columns of one type each (metadata keys differ between runs, and a
     key may be a number in one run file and text in another)."""
-    names = []
+    names: list[str] = []
     for r in rows:
         names.extend(k for k in r if k not in names)
-    cols = {}
+    cols: dict[str, list] = {}
     for n in names:
         vals = [r.get(n) for r in rows]
         kind = _column_type(vals)

@@ -44,7 +44,7 @@ def solve_step(p: HingeParams, k_ref: float, p_phi, p_dphi, w_phi, w_dphi, hint=
         return (p.P + p.Fc * s + kj * p_phi + dj) / (1.0 - kj * w_phi), j, s
     order = [hint] if hint is not None else []
     order += [(j, s) for j in (1, 0, 2) for s in (SLIP_POS, SLIP_NEG, STICK) if (j, s) != hint]
-    best = None
+    best: tuple[float, float, int, int] | None = None
     for j, s in order:
         kj, dj = ks[j] - k_ref, ds[j]
         if s == STICK:
@@ -71,4 +71,5 @@ def solve_step(p: HingeParams, k_ref: float, p_phi, p_dphi, w_phi, w_dphi, hint=
         score = bad + (0 if jr == j else abs(phi - (p.s1 if j != 2 and jr != 2 else p.s2)) * 1e6)
         if best is None or score < best[0]:
             best = (score, rho, j, s)
+    assert best is not None  # order holds all nine (region, state) pairs
     return best[1], best[2], best[3]

@@ -122,6 +122,7 @@ def build_fin(g: FinGeometry = FinGeometry()) -> FinMeshes:
 
 def describe(g: FinGeometry = FinGeometry()) -> dict:
     m = build_fin(g)
+    assert m.A.node_ids is not None and m.B.node_ids is not None  # plate meshes have node tables
     return {"A": {"dof": m.A.n, "nodes": len(m.A.node_ids), "quads": sum(len(e) == 4 for e in m.A.elements),
                   "trias": sum(len(e) == 3 for e in m.A.elements)},
             "B": {"dof": m.B.n, "nodes": len(m.B.node_ids), "quads": sum(len(e) == 4 for e in m.B.elements)},

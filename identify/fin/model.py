@@ -19,7 +19,7 @@ import numpy as np
 import scipy.linalg as la
 
 from ..hinge import HingeParams
-from ..structure.coupling import Assembly, Part, couple, recovery_matrix
+from ..structure.coupling import Assembly, Coupled, Part, couple, recovery_matrix
 from .geometry import FinGeometry, build_fin
 
 W, TX, TY = 3, 4, 5
@@ -37,7 +37,7 @@ class FinModel:
     fixed: bool
     modes_a: int
     modes_b: int
-    coupled: object
+    coupled: Coupled
     geometry: FinGeometry
     zeta: float
 
@@ -59,6 +59,7 @@ class FinModel:
         _, Mp, g, offs = full_model(self.coupled.assembly)
         iota = np.zeros(Mp.shape[0])
         for name, p in self.coupled.assembly.parts.items():
+            assert p.sub.dof_map is not None  # built from fin meshes, which have one
             rows = np.flatnonzero(p.sub.dof_map[:, 1] == W)
             iota[g[offs[name] + rows]] = 1.0
         return -(self.T.T @ (Mp @ iota))
@@ -85,6 +86,7 @@ def build_model(modes_a: int = 1, modes_b: int = 6, fixed: bool = True,
     """
     m = build_fin(g)
     A = m.A
+    assert A.dof_map is not None  # a plate mesh has one
     if fixed:
         A = A.restrained(np.flatnonzero(np.isin(A.dof_map[:, 0], m.root_a)))
     iface_a = [[int(n), c] for n in m.hinge_a for c in (W, TX, TY)]

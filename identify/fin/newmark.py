@@ -120,7 +120,7 @@ def simulate(model, hinge: HingeParams, force, h: float, n_steps: int, load=None
     P0, Fc, s1, s2 = hinge.P, hinge.Fc, hinge.s1, hinge.s2
     kk = [ks[j] - k_ref for j in range(3)]
     n_events = 0
-    x_known = x            # the full state x_k when known directly (start, after a split), else None:
+    x_known: np.ndarray | None = x  # the full state x_k when known directly (start, after a split), else None:
     rho_prev = 0.0         # then s_k = nxt[:N2] + ws ρ_k, nxt still holding p_{k-1} until the next dot
 
     def full(sk, Fk, rk):

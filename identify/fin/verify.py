@@ -28,8 +28,9 @@ PAPER_TABLE4 = {"K1": 154.8, "K2": 61.4, "K3": 146.4,
 def linear_cases(fixed: FinModel, free: FinModel, hinge: HingeParams, n_modes=6) -> dict:
     """Frequencies of the linear cases beside the paper's, with the MAC of
     the reduced model against the full FE model for every case."""
-    out = {"fixed": {}, "free": {}}
-    for tag, model, paper in (("fixed", fixed, None), ("free", free, PAPER_TABLE3)):
+    out: dict[str, dict] = {"fixed": {}, "free": {}}
+    cases: tuple[tuple[str, FinModel, dict | None], ...] = (("fixed", fixed, None), ("free", free, PAPER_TABLE3))
+    for tag, model, paper in cases:
         for k in ("K1", "K2", "K3"):
             kh = getattr(hinge, k)
             nm = 1 if tag == "fixed" else n_modes
@@ -45,6 +46,7 @@ def linear_cases(fixed: FinModel, free: FinModel, hinge: HingeParams, n_modes=6)
                 d["paper_hz"] = PAPER_TABLE4[k]
                 d["error_vs_paper_percent"] = 100 * (fr[0] / PAPER_TABLE4[k] - 1)
             else:
+                assert paper is not None  # the free case has the paper's Table 3
                 d["paper_hz"] = paper[k]
                 d["error_vs_paper_percent"] = (100 * (fr[:6] / np.array(paper[k]) - 1)).tolist()
                 d["measured_hz"] = paper["measured"]
@@ -106,7 +108,7 @@ def random_levels(model: FinModel, hinge: HingeParams, levels, duration=8.0, h=1
     rows = []
     for i, lev in enumerate(levels):
         t = h * np.arange(n + 1)
-        x = band_random(fs, n + 1, *band, lev, seed + i)
+        x = band_random(fs, n + 1, band[0], band[1], lev, seed + i)
         r = simulate(model, hinge, _interp_force(t, x), h, n)
         y = r.ydd[:, 0]
         skip = int(0.5 * fs)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -91,7 +92,7 @@ def run(args) -> int:
     tmp.mkdir(parents=True)
     try:
         fixed = build_model(args.modes_a, args.modes_b, fixed=True)
-        rep = {"hinge": hinge.as_dict(), "modes": {"A": args.modes_a, "B": args.modes_b},
+        rep: dict[str, Any] = {"hinge": hinge.as_dict(), "modes": {"A": args.modes_a, "B": args.modes_b},
                "reduced_size": fixed.n, "geometry": fixed.geometry.__dict__.copy(), "figures": []}
         lines = []
         lin = None
@@ -108,6 +109,7 @@ def run(args) -> int:
             dur = 3.0 if q else 8.0
             rep["random"] = V.random_levels(fixed, hinge, levels, duration=dur)
             rep["random_no_friction"] = V.random_levels(fixed, hinge.replace(Fc=0.0), levels, duration=dur)
+            assert lin is not None  # computed above for "random" too
             P.level_dependence(rep["random"], lin, tmp / "level_dependence.png", rep["random_no_friction"])
             rep["figures"].append("level_dependence.png")
             lines += ["", "Random 10–400 Hz at the tip, first frequency (one-mode fit of H1) against level:",

@@ -406,9 +406,7 @@ def grid_map(q, qd, f, n=(41, 41), *, theta_range=None, theta_dot_range=None, mi
     q, qd, f = q[ok], qd[ok], f[ok]
     if len(q) == 0:
         raise ValueError("no finite samples to grid")
-    if np.isscalar(n):
-        n = (int(n), int(n))
-    nq, nv = int(n[0]), int(n[1])
+    nq, nv = (int(v) for v in np.broadcast_to(np.asarray(n, dtype=float), (2,)))  # n or (nq, nv)
     if theta_range is None:
         lo, hi = float(q.min()), float(q.max())
         pad = 1e-9 * max(abs(lo), abs(hi), 1e-300)
@@ -416,8 +414,8 @@ def grid_map(q, qd, f, n=(41, 41), *, theta_range=None, theta_dot_range=None, mi
     if theta_dot_range is None:
         vm = float(np.max(np.abs(qd))) * (1 + 1e-9) or 1.0
         theta_dot_range = (-vm, vm)
-    eq = np.linspace(*theta_range, nq + 1)
-    ev = np.linspace(*theta_dot_range, nv + 1)
+    eq = np.linspace(theta_range[0], theta_range[1], nq + 1)
+    ev = np.linspace(theta_dot_range[0], theta_dot_range[1], nv + 1)
     iq = np.searchsorted(eq, q, side="right") - 1
     iv = np.searchsorted(ev, qd, side="right") - 1
     inside = (iq >= 0) & (iq < nq) & (iv >= 0) & (iv < nv)

@@ -161,13 +161,13 @@ def read_csv(path) -> list[FRF]:
         raise ModelError(path, "no data lines")
     out = []
     for (rn, rc, fn, fc), g in groups.items():
-        f = np.asarray(g["f"])
-        order = np.argsort(f, kind="stable")
-        f, H = f[order], np.asarray(g["H"])[order]
-        if np.any(np.diff(f) <= 0):
+        fr = np.asarray(g["f"])
+        order = np.argsort(fr, kind="stable")
+        fr, H = fr[order], np.asarray(g["H"])[order]
+        if np.any(np.diff(fr) <= 0):
             raise ModelError(path, f"response {rn}/{rc} reference {fn}/{fc}: frequency "
-                                   f"{f[np.argmax(np.diff(f) <= 0)]:g} Hz given twice")
-        out.append(FRF(str(path), (rn, rc), (fn, fc), f, to_receptance(H, f, g["q"], path), g["q"]))
+                                   f"{fr[np.argmax(np.diff(fr) <= 0)]:g} Hz given twice")
+        out.append(FRF(str(path), (rn, rc), (fn, fc), fr, to_receptance(H, fr, g["q"], path), g["q"]))
     return out
 
 

@@ -287,6 +287,8 @@ def plate_group_matrices(spec: PlateSpec, first, els, sub: Substructure, name):
     from pyfe3d import DOF
 
     from ..structure.plate import element_matrices
+    if sub.dof_map is None:
+        raise ModelError(name, "a plate group needs the model's DOF map")
     xy, elems = mesh_outline(spec, name)
     K, M = element_matrices(xy, [elems[i] for i in els], spec, name)
     # rows of the substructure (after clamping) in pyfe3d's numbering

@@ -303,7 +303,7 @@ def update(model, meas: MeasuredSet, engine=None, points_idx=None, verbose=None,
     Hx = [c.H[:, points_idx] for c in meas.columns]
     W = [1.0 / np.maximum(np.abs(h), 1e-12 * np.abs(h).max()) for h in Hx]
     x = np.ones(len(params)) if factors0 is None else np.array(factors0, float)
-    history, converged, rank, level = [], False, None, None
+    history, converged, rank, level = [], False, 0, None
     timings = {"coefficients_s": 0.0, "solve_s": 0.0}
     unc = np.full(len(params), np.nan)
     for it in range(1, o["max_iterations"] + 1):

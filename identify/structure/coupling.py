@@ -81,6 +81,8 @@ class Coupled:
         return self.Kc.shape[0]
 
     def frequencies_hz(self) -> np.ndarray:
+        if self.omega2 is None:
+            raise ValueError("the coupled system has not been solved (coupling.solve)")
         return np.sqrt(np.maximum(self.omega2, 0)) / (2 * np.pi)
 
 
@@ -204,7 +206,7 @@ def couple(asm: Assembly, reduced: dict) -> Coupled:
             G[i, g[coord(ea)]] += 1.0
             G[i, g[coord(eb)]] -= 1.0
         Kc += G.T @ k @ G
-    labels = [None] * n_c
+    labels: list[tuple | None] = [None] * n_c
     for i, lab in enumerate(labels_all):
         if labels[g[i]] is None:
             labels[g[i]] = lab

@@ -111,7 +111,7 @@ def _solve_columns(lu, B: sp.spmatrix) -> np.ndarray:
 
 def interface_rows(sub: Substructure, refs) -> np.ndarray:
     rows = [sub.resolve(r) for r in refs]
-    seen = {}
+    seen: dict[int, object] = {}
     for r, ref in zip(rows, refs):
         if r in seen:
             raise ModelError(sub.name, f"interface DOF {ref!r} is listed twice "

@@ -90,6 +90,8 @@ def load_mtx(name, mass, stiffness, dof_map=None, nodes=None, base=Path(".")) ->
 
 def write_mtx(sub: Substructure, prefix) -> list[Path]:
     """K, M as MatrixMarket plus the DOF map and node table, for other FE codes."""
+    if sub.dof_map is None or sub.node_ids is None or sub.coords is None:
+        raise ModelError(sub.name, "needs a DOF map and a node table to be written for other FE codes")
     prefix = Path(prefix)
     out = [prefix.with_name(prefix.name + s) for s in ("_K.mtx", "_M.mtx", "_dofs.txt", "_nodes.txt")]
     scipy.io.mmwrite(str(out[0]), sp.coo_matrix(sub.K), symmetry="symmetric", precision=17)

@@ -53,6 +53,8 @@ class Substructure:
 
     def _lookup(self) -> dict:
         if getattr(self, "_lookup_cache", None) is None:
+            if self.dof_map is None:
+                raise ModelError(self.name, "the model has no DOF map")
             self._lookup_cache = {(int(a), int(b)): i for i, (a, b) in enumerate(self.dof_map)}
         return self._lookup_cache
 

@@ -162,7 +162,7 @@ def element_matrices(xy, elems, spec: PlateSpec, name="plate", tria_element="tri
     quad = spec.element if spec.element.startswith("quad") else "quad"
     tria = spec.element if not spec.element.startswith("quad") else tria_element
     kinds = {4: ELEMENTS[quad], 3: ELEMENTS[tria]}
-    groups = {}
+    groups: dict[int, list] = {}
     for en in elems:
         if len(en) not in kinds:
             raise ModelError(name, f"element {list(en)!r} has {len(en)} nodes; expected 3 or 4")
@@ -229,13 +229,13 @@ def assemble_mesh(xy, elems, spec: PlateSpec, name="plate", first_node_id=1,
     M = M[bend][:, bend].tocsr()
     node_ids = np.arange(first_node_id, first_node_id + nn)
     dof_map = np.column_stack([node_ids[bend // DOF], bend % DOF + 1])
-    sub = Substructure(name, K, M, dof_map, node_ids,
-                       np.column_stack([xy, np.zeros(nn)]), [tuple(node_ids[np.asarray(e)]) for e in elems], NOTE)
-    fixed_nodes = set()
+    coords = np.column_stack([xy, np.zeros(nn)])
+    sub = Substructure(name, K, M, dof_map, node_ids, coords, [tuple(node_ids[np.asarray(e)]) for e in elems], NOTE)
+    fixed_nodes: set[int] = set()
     for seg in spec.clamp:
         if np.asarray(seg, dtype=float).shape != (2, 2):
             raise ModelError(name, f"clamp segment {seg!r} is not [[x1, y1], [x2, y2]]")
-        on = nodes_on(sub.coords, node_ids, seg)
+        on = nodes_on(coords, node_ids, seg)
         if on.size == 0:
             raise ModelError(name, f"clamp segment {seg!r} holds no node of the mesh")
         fixed_nodes.update(int(v) for v in on)

@@ -3,6 +3,8 @@ optionally the full model to compare with (frequencies, errors, MAC)."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .coupling import Assembly, couple, recovery_matrix, reduce_all, solve, solve_full
@@ -14,7 +16,7 @@ def run(asm: Assembly, n_frequencies: int = 12, compare_full: bool = False) -> d
     c = solve(couple(asm, reduced))
     n = min(max(n_frequencies, 1), c.size)
     f = c.frequencies_hz()
-    res = {
+    res: dict[str, Any] = {
         "coupled": c,
         "json": {
             "frequencies_hz": [float(v) for v in f[:n]],
@@ -27,6 +29,7 @@ def run(asm: Assembly, n_frequencies: int = 12, compare_full: bool = False) -> d
         },
     }
     if compare_full:
+        assert c.omega2 is not None and c.Q is not None  # solve() sets both
         # shift below the lowest elastic eigenvalue: well conditioned with or without rigid modes
         lam = c.omega2[c.n_rigid] if c.n_rigid < c.size else 1.0
         w2, V, g, offsets = solve_full(asm, n, -0.1 * lam)
