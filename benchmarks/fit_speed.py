@@ -48,14 +48,16 @@ plane, so its result does not depend on one.
 
 D. ``identify fit`` as shipped: 10^6 samples with its default bootstrap
    (100 replicates per row), target <= 5 s on this two-core machine. Timed
-   end to end as the command runs it (``identify fit FILE --json``, a
-   subprocess: load, Table 1, bootstrap, JSON), and in-process against the
-   previous implementation (``identify/fit.py`` and ``breakpoints.py`` as of
-   ``--previous REV``, loaded from git: serial bootstrap, hinge channels
-   conditioned six times, no one-pair fast path; given the current analysis
-   band, whose change is one of results) and against the current one
-   on one worker; the three must agree (parameters to 1e-9, and the current
-   one's standard errors for one and for all workers exactly).
+   end to end as the command runs it (``identify fit FILE --json``, a fresh
+   process each time, the environment's own BLAS threading), wall and CPU
+   (the process and its workers), against two baselines of the same run:
+   ``np.load`` of the same channels and ``identify fit --bootstrap 0``. Then
+   in-process against the previous implementation (``identify/fit.py`` and
+   ``breakpoints.py`` as of ``--previous REV``, loaded from git: a simplex
+   polish per replicate, a weighted sum per state and segment per replicate)
+   and against the current one on one worker; parameters must agree to
+   1e-9, standard errors within the bootstrap's own spread, and the current
+   one's JSON for one and for all workers exactly.
 
 Run:  /work/venv/bin/python benchmarks/fit_speed.py   (about 2-3 min)
       /work/venv/bin/python benchmarks/fit_speed.py --part bootstrap   (D only)
@@ -156,7 +158,7 @@ def main(argv=None):
                     help="simulate Table 1's row per frequency instead of one hinge (average row)")
     ap.add_argument("--part", choices=("all", "bootstrap"), default="all",
                     help="bootstrap: only D (identify fit with its default bootstrap)")
-    ap.add_argument("--previous", default="d9a51d4",
+    ap.add_argument("--previous", default="5ef836e",
                     help="git revision of the previous fit implementation for D")
     args = ap.parse_args(argv)
     R = max(1, args.repeat)
@@ -336,6 +338,10 @@ def previous_fit(rev):
         except (OSError, subprocess.CalledProcessError):
             return None
         src = src.replace("from .breakpoints import", "from ._prev_breakpoints import")
+        # Names renamed since (issue 10), under the old names.
+        src = src.replace("_hinge_channels, classify_segments",
+                          "classify_segments, hinge_channels as _hinge_channels")
+        src = src.replace("Deriver, reversal_mask", "Deriver, keep_away_from_reversals as reversal_mask")
         # The same analysis band as the current fit (its change is a
         # deliberate change of results, not of speed).
         src = src.replace("d = Deriver(stack, floors)",
@@ -351,14 +357,28 @@ def previous_fit(rev):
     return mods["fit"]
 
 
+def _cli_time(args):
+    """Wall and CPU seconds (the process and its workers) of one command."""
+    import resource
+    import subprocess
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t = time.perf_counter()
+    subprocess.run(args, check=True, capture_output=True)
+    wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu
+
+
 def bootstrap_speed(rec, rev, R):
     import json
-    import subprocess
     import sys
     import tempfile
     from pathlib import Path
 
     from identify import fit as cur
+    from identify.load import load_recording
     from identify.runfile import write_run
 
     n_boot = 100
@@ -369,25 +389,52 @@ def bootstrap_speed(rec, rev, R):
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "rec.h5"
         write_run(path, rec)
-        from identify.load import load_recording
+        npy = Path(tmp) / "channels.npz"
+        np.savez(npy, **rec.channels)
+        exe = str(Path(sys.executable).with_name("identify"))
+        out = Path(tmp) / "fit.json"
+        # The CLI as a user runs it: the environment's own BLAS threading
+        # (this script pins BLAS to one thread for the in-process contenders).
+        env_blas = {k: os.environ.pop(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                                    "MKL_NUM_THREADS") if k in os.environ}
+        cli = {"np.load of the channels (baseline)": None,
+               "identify fit --bootstrap 0": [exe, "fit", str(path), "--bootstrap", "0",
+                                              "--json", str(out)],
+               "identify fit (default bootstrap)": [exe, "fit", str(path), "--json", str(out)]}
+        best = {k: (np.inf, np.inf) for k in cli}
+        for _ in range(R):
+            for k, args in cli.items():
+                if args is None:
+                    t = time.perf_counter()
+                    c = time.process_time()
+                    with np.load(npy) as z:
+                        _ = {n: z[n] for n in z.files}
+                    r = (time.perf_counter() - t, time.process_time() - c)
+                else:
+                    r = _cli_time(args)
+                best[k] = (min(best[k][0], r[0]), min(best[k][1], r[1]))
+        os.environ.update(env_blas)
+        base = best["np.load of the channels (baseline)"][0]
+        print("   end to end, a fresh process each (minimum over rounds; CPU = the process and its "
+              "workers, user + system):")
+        for k, (w, c) in best.items():
+            verdict = ("   (target <= 5 s: " + ("met" if w <= 5 else "NOT met") + ")"
+                       if k.endswith("(default bootstrap)") else "")
+            print(f"   {k:38s} {w:7.2f} s wall  {c:6.2f} s CPU  x{w / base:7.1f} the np.load"
+                  + verdict)
+        print(f"   default bootstrap against --bootstrap 0: x{best['identify fit (default bootstrap)'][0] / best['identify fit --bootstrap 0'][0]:.2f} wall")
+
         fns = {"current": lambda: cur.fit_recording(load_recording(path), n_boot=n_boot),
-               "current, 1 worker": lambda: cur.fit_recording(load_recording(path), n_boot=n_boot, workers=1)}
+               "current, 1 worker": lambda: cur.fit_recording(load_recording(path), n_boot=n_boot,
+                                                              workers=1)}
         if prev is not None:
             fns["previous"] = lambda: prev.fit_recording(load_recording(path), n_boot=n_boot)
-        exe = Path(sys.executable).with_name("identify")
-        out = Path(tmp) / "fit.json"
-
-        def cli():
-            subprocess.run([str(exe), "fit", str(path), "--json", str(out)], check=True,
-                           capture_output=True)
-            return json.loads(out.read_text())
-        fns["identify fit (CLI)"] = cli
         t, res = interleaved(fns, R)
     base = t.get("previous")
+    print(f"   in-process (BLAS pinned to one thread; previous = identify/fit.py at {rev}):")
     for k, v in t.items():
         rel = f"  x{base / v:5.2f} faster than previous" if base else ""
-        print(f"   {k:22s} {v:7.2f} s{rel}" + ("   (target <= 5 s: " + ("met" if v <= 5 else "NOT met") + ")"
-                                               if k in ("identify fit (CLI)", "current") else ""))
+        print(f"   {k:22s} {v:7.2f} s{rel}")
     a, b = res["current"].as_json(), res["current, 1 worker"].as_json()
     same = json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
     print(f"   current on all workers and on one: {'identical JSON' if same else 'DIFFERENT'}")
@@ -395,10 +442,11 @@ def bootstrap_speed(rec, rev, R):
         c = res["previous"].as_json()
         rows = [(r, q) for r, q in zip(a["per_frequency"] + [a["all_sine"]], c["per_frequency"] + [c["all_sine"]])]
         worst = max(abs(r[k] / q[k] - 1) for r, q in rows for k in NAMES)
-        worst_se = max(abs(r["stderr"][k] / q["stderr"][k] - 1) for r, q in rows for k in NAMES
-                       if q["stderr"].get(k))
+        se = [abs(r["stderr"][k] / q["stderr"][k] - 1) for r, q in rows for k in NAMES
+              if q["stderr"].get(k)]
         print(f"   current vs previous: parameters agree to {worst:.1e} (relative), standard errors "
-              f"to {worst_se:.1e}")
+              f"to {max(se):.1e} (median {np.median(se):.1e}; the bootstrap's own spread of a "
+              f"standard error from {n_boot} replicates is ~{1 / np.sqrt(2 * (n_boot - 1)):.0%})")
 
 
 if __name__ == "__main__":

@@ -49,3 +49,32 @@ def test_an_error_in_a_worker_is_the_same_one_line_error(rec, monkeypatch):
     for workers in (1, 2):
         with pytest.raises(RecordingError, match="15 Hz: no break-point pair"):
             fitmod.fit_recording(rec, n_boot=4, workers=workers)
+
+
+def test_hinge_channels_are_conditioned_once_per_fit(rec, monkeypatch):
+    # Tip-to-hinge conversion and latency removal over the whole record: one
+    # fit (classification, every frequency group, the pooled row) shares them.
+    calls = []
+    real = fitmod.hinge_channels
+    monkeypatch.setattr(fitmod, "hinge_channels", lambda r: calls.append(r) or real(r))
+    report = fitmod.fit_recording(rec, n_boot=3, workers=1)
+    assert len(report.per_frequency) == 2 and len(calls) == 1
+
+
+def test_bootstrap_replicates_of_a_chunk_match_one_at_a_time(rec):
+    # The batched weighted sums (one matrix product per segment for a chunk of
+    # replicates) are the states of each replicate's own weighted average.
+    import numpy as np
+
+    groups = fitmod.group_by_frequency(fitmod.classify_segments(rec))
+    gd = fitmod.prepare(rec, groups[0])
+    rng = np.random.default_rng(0)
+    ws = [[rng.multinomial(d.stack.n_cycles, np.full(d.stack.n_cycles, 1 / d.stack.n_cycles))
+           for d in gd.derivers] for _ in range(3)]
+    batch = gd.replicate_arrays(ws)
+    for w, got in zip(ws, batch):
+        states = [d.states(wk) for d, wk in zip(gd.derivers, w)]
+        want = [np.concatenate([getattr(s, k)[m] for s, m in zip(states, gd.masks)])
+                for k in ("q", "qd", "qdd", "load")]
+        for a, b in zip(got[:4], want):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max())
