@@ -382,9 +382,10 @@ def _replicates(shared, pt, ws):
     out = []
     for q, qd, qdd, load, seg in gd.replicate_arrays(ws, offsets):
         try:
-            # Grid refinement to 1e-3 of the window instead of the simplex
-            # polish the point estimate gets: the replicates then differ from
-            # polished ones by ~1e-4 of their spread, at a fifth of the cost.
+            # Six grid refinements (the step ends ~1e-5 of the window) instead
+            # of the simplex polish the point estimate gets: standard errors
+            # within 2e-3 relative (median 2e-4) of polished replicates', at a
+            # fifth of the cost per replicate.
             b = BreakpointProblem(q, qd, qdd, load, fixed_J=fixed_J, noise=noise).search(
                 window=(sol.s1, sol.s2, hw), refine=REPLICATE_REFINE, polish=False)
         except ValueError:
