@@ -357,14 +357,14 @@ def previous_fit(rev):
     return mods["fit"]
 
 
-def _cli_time(args):
+def _cli_time(args, env=None, cwd=None):
     """Wall and CPU seconds (the process and its workers) of one command."""
     import resource
     import subprocess
 
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
-    subprocess.run(args, check=True, capture_output=True)
+    subprocess.run(args, check=True, capture_output=True, env=env, cwd=cwd)
     wall = time.perf_counter() - t
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -401,6 +401,22 @@ def bootstrap_speed(rec, rev, R):
                "identify fit --bootstrap 0": [exe, "fit", str(path), "--bootstrap", "0",
                                               "--json", str(out)],
                "identify fit (default bootstrap)": [exe, "fit", str(path), "--json", str(out)]}
+        # The command as of --previous: that revision's identify package,
+        # exported from git, run with this interpreter.
+        prev_env = None
+        try:
+            import subprocess
+            old = Path(tmp) / "previous"
+            old.mkdir()
+            root = Path(__file__).resolve().parent.parent
+            archive = subprocess.run(["git", "-C", str(root), "archive", rev, "identify"],
+                                     capture_output=True, check=True).stdout
+            subprocess.run(["tar", "-x", "-C", str(old)], input=archive, check=True)
+            prev_env = dict(os.environ, PYTHONPATH=str(old))
+            cli[f"identify fit at {rev} (default)"] = [sys.executable, "-m", "identify", "fit",
+                                                       str(path), "--json", str(out)]
+        except (OSError, subprocess.CalledProcessError):
+            pass
         best = {k: (np.inf, np.inf) for k in cli}
         for _ in range(R):
             for k, args in cli.items():
@@ -411,7 +427,8 @@ def bootstrap_speed(rec, rev, R):
                         _ = {n: z[n] for n in z.files}
                     r = (time.perf_counter() - t, time.process_time() - c)
                 else:
-                    r = _cli_time(args)
+                    r = (_cli_time(args, prev_env, cwd=prev_env["PYTHONPATH"])  # not this checkout
+                         if k.startswith("identify fit at") else _cli_time(args))
                 best[k] = (min(best[k][0], r[0]), min(best[k][1], r[1]))
         os.environ.update(env_blas)
         base = best["np.load of the channels (baseline)"][0]
@@ -420,6 +437,9 @@ def bootstrap_speed(rec, rev, R):
         for k, (w, c) in best.items():
             verdict = ("   (target <= 5 s: " + ("met" if w <= 5 else "NOT met") + ")"
                        if k.endswith("(default bootstrap)") else "")
+            if k.startswith("identify fit at"):
+                cur_w, cur_c = best["identify fit (default bootstrap)"]
+                verdict = f"   current x{w / cur_w:.2f} faster (wall), x{c / cur_c:.2f} less CPU"
             print(f"   {k:38s} {w:7.2f} s wall  {c:6.2f} s CPU  x{w / base:7.1f} the np.load"
                   + verdict)
         print(f"   default bootstrap against --bootstrap 0: x{best['identify fit (default bootstrap)'][0] / best['identify fit --bootstrap 0'][0]:.2f} wall")
