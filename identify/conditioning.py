@@ -47,8 +47,12 @@ _ROT = {"force": "moment", "displacement": "angle", "velocity": "angular_velocit
         "acceleration": "angular_acceleration"}
 
 
-def _hinge_channels(rec: Recording):
-    """Channels in one coordinate system: rotational if possible."""
+def hinge_channels(rec: Recording) -> tuple[dict[str, np.ndarray], bool]:
+    """The recording's channels in one coordinate system, rotational if
+    possible (tip to hinge with the arm length, documented sensor latencies
+    undone), keyed moment/angle/angular_velocity/angular_acceleration, and
+    whether they are rotational. One fit computes these once and hands them
+    to every step that needs them."""
     ch = rec.channels
     L = rec.arm_length_m
     has_rot = any(k in ch for k in _ROT.values())
@@ -63,7 +67,7 @@ def _hinge_channels(rec: Recording):
         if name not in ch or (not rotational and name == rot):
             continue
         x = _undo_latency(rec, name, np.asarray(ch[name], float))
-        if rotational and name == tr:
+        if rotational and name == tr and L is not None:  # rotational from tip channels: L given
             x = x * (L if tr == "force" else 1.0 / L)  # theta = x/L, M = F*L
         out[rot] = x
     return out, rotational
@@ -87,7 +91,7 @@ def classify_segments(rec: Recording, load: np.ndarray | None = None, *,
     records; the result is the same)."""
     fs = rec.sample_rate_hz
     if load is None:
-        ch, _ = _hinge_channels(rec)
+        ch, _ = hinge_channels(rec)
         if "moment" not in ch:
             raise RecordingError(rec.source, "needs a force or moment column")
         load = ch["moment"]
@@ -128,7 +132,7 @@ def hinge_data(rec: Recording, *, band_hz: float | None = None, highpass_hz: flo
     floors are equal. That keeps noise off the rate near velocity reversals,
     where it would bias the friction estimate.
     """
-    ch, rotational = _hinge_channels(rec)
+    ch, rotational = hinge_channels(rec)
     fs = rec.sample_rate_hz
     if "moment" not in ch:
         raise RecordingError(rec.source, "needs a force or moment column")

@@ -74,7 +74,7 @@ class Deriver:
         self.sig = sig
         f0 = stack.frequency_hz
         edge = edge_hz or 0.4 * rate
-        self.derived = ()
+        self.derived: tuple[str, ...] = ()
         w, winv = self.w, self.winv
         if "angle" in have and "angular_acceleration" in have:
             wc = np.sqrt(max(sig["angular_acceleration"], 1e-300) / max(sig["angle"], 1e-300))
@@ -174,7 +174,7 @@ class Deriver:
                            derived=self.derived, cov=self.cov)
 
 
-def reversal_mask(cs: CycleStates, *, rel_rate=0.02, n_sigma=4.0, guard_periods=0.3,
+def keep_away_from_reversals(cs: CycleStates, *, rel_rate=0.02, n_sigma=4.0, guard_periods=0.3,
                   aa_samples=3) -> np.ndarray:
     """Samples of an averaged cycle that are fit for the Eq. 3 fit: the rate
     is clearly away from zero and no reversal (or stick) lies within the
@@ -191,3 +191,5 @@ def reversal_mask(cs: CycleStates, *, rel_rate=0.02, n_sigma=4.0, guard_periods=
     ext = np.concatenate([near[-guard:], near, near[:guard]]).astype(float)
     near = np.convolve(ext, k, mode="valid") > 0
     return ~near
+
+

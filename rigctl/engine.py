@@ -598,6 +598,8 @@ class Engine:
             status = EXIT_OK if trip is None else trip.status
             try:
                 summary = self.writer.close(complete=complete, raise_on_error=False)
+                # the engine closes its writer once, so a summary is always returned here
+                assert summary is not None
                 if summary.errors and status == EXIT_OK:
                     status = EXIT_STREAM
                     self.print(f"# run file errors: {'; '.join(summary.errors)}")

@@ -24,8 +24,8 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from ..explain import explain, model_from_file
-    from ..explain_output import build, summary
-    from ..explain_response import response_nrmse
+    from ..explain.output import build, summary
+    from ..explain.response import response_nrmse
     check_outputs(args.json)
     if args.report:
         check_folder(args.report)
@@ -56,7 +56,7 @@ def run(args) -> int:
         write_text_atomic(args.json, json.dumps(d, indent=2) + "\n")
         print(f"wrote {args.json}")
     if args.report:
-        from ..explain_report import write_report
+        from ..explain.report import write_report
         for p in write_report(rec, result, d, Path(args.report)):
             print(f"wrote {p}")
     return 0

@@ -20,8 +20,8 @@ def _require_one_cycle(rec):
     """A force that never crosses its mean both ways holds no full cycle."""
     import numpy as np
 
-    from ..conditioning import _hinge_channels
-    ch, _ = _hinge_channels(rec)
+    from ..conditioning import hinge_channels
+    ch, _ = hinge_channels(rec)
     x = ch["moment"] - np.mean(ch["moment"])
     up = np.count_nonzero((x[:-1] < 0) & (x[1:] >= 0))
     down = np.count_nonzero((x[:-1] >= 0) & (x[1:] < 0))

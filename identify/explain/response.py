@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..conditioning import _hinge_channels
+from ..conditioning import hinge_channels
 from ..hinge import HingeParams
 from ..physics import lookup
 from ..simulate import ExtraTerms, simulate_hinge
@@ -47,7 +47,7 @@ def response_nrmse(rec, model, *, oversample=2):
     """NRMSE of the simulated against the recorded response (rotation if the
     recording has a position channel, else acceleration) over its non-rest
     segments; None when the model cannot be simulated."""
-    ch, _ = _hinge_channels(rec)
+    ch, _ = hinge_channels(rec)
     if "moment" not in ch:
         return None
     ref_name = "angle" if "angle" in ch else ("angular_acceleration" if "angular_acceleration" in ch else None)

@@ -32,7 +32,7 @@ from scipy import optimize
 
 from .. import catalogue as cat
 from ..breakpoints import BreakpointProblem
-from ..conditioning import _hinge_channels, classify_segments, hinge_data
+from ..conditioning import classify_segments, hinge_channels, hinge_data
 from ..errors import RecordingError
 from ..physics import N_SE, Term, Terms, lookup, registered
 from ..physics.decoys import DECOYS
@@ -137,7 +137,7 @@ def prepare(rec) -> Prepared:
     pieces, segs = _pieces(rec, plan)
     if sum(int(p.keep.sum()) for p in pieces) < 200:
         raise RecordingError(rec.source, "too few usable samples after setting aside velocity reversals")
-    _, rotational = _hinge_channels(rec)
+    _, rotational = hinge_channels(rec)
     ctx = cat.Context(pieces=pieces, rotational=rotational, duration_s=rec.duration_s)
     ctx.scales = (max(float(np.max(np.abs(ctx.stack("q")))), 1e-300),
                   max(float(np.max(np.abs(ctx.stack("qd")))), 1e-300))
@@ -168,11 +168,11 @@ def _pieces(rec, plan, keeps=None):
     stretches otherwise. ``keeps`` reuses the masks of an earlier call, so a
     perturbed recording is compared sample for sample."""
     from ..cycles import stack_cycles
-    from ..cyclestates import Deriver, reversal_mask
+    from ..cyclestates import Deriver, keep_away_from_reversals
     from ..spectral import noise_floor
 
     fs = rec.sample_rate_hz
-    ch, _ = _hinge_channels(rec)
+    ch, _ = hinge_channels(rec)
     pieces, segs = [], []
     data = None
     for kind, s in plan:
@@ -181,7 +181,7 @@ def _pieces(rec, plan, keeps=None):
         if st is not None:
             floors = {c: noise_floor(v[s.slice()]) for c, v in ch.items()}
             cs = Deriver(st, floors).states()
-            keep = reversal_mask(cs) if keeps is None else keeps[k]
+            keep = keep_away_from_reversals(cs) if keeps is None else keeps[k]
             pieces.append(cat.Piece(q=cs.q, qd=cs.qd, qdd=cs.qdd, load=cs.load, rate_hz=cs.rate_hz,
                                     periodic=True, edge_hz=cs.edge_hz,
                                     time_s=(s.first + s.last) / 2 / fs, segment=k, keep=keep))
@@ -988,7 +988,7 @@ def rest_zero(pr):
     rests = [s for s in classify_segments(rec) if s.kind == "rest"]
     if not rests:
         return None
-    ch, _ = _hinge_channels(rec)
+    ch, _ = hinge_channels(rec)
     load = ch.get("moment")
     if load is None:
         return None

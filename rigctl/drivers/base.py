@@ -22,8 +22,7 @@ import threading
 from dataclasses import dataclass
 
 from .adapters import Adapter
-from .errors import (ConnectionLost, InstrumentError, InstrumentTimeout, ProtocolError,
-                     RigError)
+from .errors import ConnectionLost, InstrumentError, InstrumentTimeout, ProtocolError, RigError
 from .properties import Setting, settings_of
 
 _ERR_RE = re.compile(r'^\s*([+-]?\d+)\s*,\s*"(.*)"\s*$', re.S)
