@@ -418,7 +418,7 @@ def rig_from_args(args, plan) -> Rig:
     addresses resolved (``--instrument`` > rig file > plan)."""
     import dataclasses
 
-    from .cli import UsageError
+    from .errors import UsageError
     from .plans import PlanError
     from .rigfile import load_rig_arg
 

@@ -536,7 +536,7 @@ def load_rig_arg(args) -> RigFile | None:
     path = getattr(args, "rig", None)
     if not path:
         return None
-    from .cli import UsageError
+    from .errors import UsageError
     try:
         return parse_rig_file(path)
     except RigFileError as exc:

@@ -179,3 +179,24 @@ def test_recover_leaves_a_cleanly_closed_run_alone(tmp_path):
     r = _rigctl("recover", str(path))
     assert r.returncode == 0 and "nothing to recover" in r.stdout
     assert hashlib.sha1(path.read_bytes()).hexdigest() == digest
+
+
+def test_recover_refuses_a_newer_format_version_unchanged(tmp_path):
+    """A run file from a newer product (no end mark, so recover would act on it)
+    is refused with the readers' own version message, and left byte for byte."""
+    from identify.runfile import FORMAT_VERSION
+    from malformed import good_run
+
+    path = tmp_path / "future.h5"
+    good_run(path)
+    with h5py.File(path, "r+") as f:
+        f.attrs["format_version"] = np.int64(FORMAT_VERSION + 1)
+        for g in f["runs"].values():
+            if "complete" in g.attrs:
+                del g.attrs["complete"]
+    raw = path.read_bytes()
+    r = _rigctl("recover", str(path))
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip() == (f"rigctl: {path}: not a run file (format_version {FORMAT_VERSION + 1} "
+                                f"is newer than this reader ({FORMAT_VERSION}))"), r.stderr
+    assert path.read_bytes() == raw

@@ -241,7 +241,8 @@ def recover(path) -> str:
     """Recover ``path`` in place; returns the line to print.  Raises UsageError."""
     import h5py
 
-    from identify.runfile import FORMAT, attr_text
+    from identify.errors import RecordingError
+    from identify.runfile import runs_group
 
     from ..runlock import RunLocked, acquire
     from ..stream import RESERVE_ENV, _env_int, _free_bytes, _lost, describe_write_error
@@ -272,12 +273,12 @@ def recover(path) -> str:
             except Exception as exc:
                 raise UsageError(f"{path}: not a readable HDF5 file ({str(exc).splitlines()[0][:120]})") from None
         with src:
-            fmt = src.attrs.get("format")
-            if fmt is None or attr_text(fmt) != FORMAT:
-                raise UsageError(f"{path}: not a run file (root attribute 'format' is "
-                                 f"{None if fmt is None else attr_text(fmt)!r}, expected {FORMAT!r})")
-            if not isinstance(src.get("runs"), h5py.Group):
-                raise UsageError(f"{path}: not a run file (no group /runs)")
+            # the readers' own format and version check: a file newer than
+            # this product is refused, not rewritten in the old layout
+            try:
+                runs_group(src, path)
+            except RecordingError as exc:
+                raise UsageError(f"{path}: not a run file ({exc.problem})") from None
             # The copy is at most about as big as the original (no check with a
             # zero reserve, as for the writer).
             free = _free_bytes(path.parent) if _env_int(RESERVE_ENV, 1) > 0 else None
