@@ -10,6 +10,8 @@
 * :class:`Acquisition`: the run's thread that fetches blocks without pause,
   sends each through the block path (tripping the shutdown at once on a
   broken limit), then hands it to the run-file writer and to the ring.
+* :func:`watch_stall`: the one stall watch (run and check): no new block
+  within the deadline is a fault.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -28,12 +30,47 @@ from .safety import EXIT_INTERNAL, EXIT_LIMIT, EXIT_STREAM, LIMIT_RAMP_S, Watchd
 from .stream import StreamError
 
 __all__ = ["Conditioner", "limit_view", "BlockPath", "Fed", "Ring", "Acquisition",
-           "FETCH_MARGIN_S"]
+           "FETCH_MARGIN_S", "watch_stall"]
 
 #: Reply margin of a FETC? beyond the block's own duration [s]: the stall
 #: watch, not this timeout, detects a digitizer that stopped; a short one
 #: just frees the acquisition thread soon after.
 FETCH_MARGIN_S = 0.3
+#: How often the stall watch looks at the last block's time [s].
+STALL_POLL_S = 0.01
+#: Longest interval between two stall-watch polls counted as observed [s].
+STALL_GAP_CAP_S = 0.05
+
+
+def watch_stall(last_block_t: Callable[[], float], deadline_s: float, stop: threading.Event,
+                on_stall: Callable[[str, float], None],
+                keep_watching: Callable[[], bool] = lambda: True) -> None:
+    """Until ``stop`` is set or ``keep_watching()`` is false: when no new block
+    arrives (``last_block_t()``, a ``time.monotonic()`` stamp, does not change)
+    for more than ``deadline_s``, call ``on_stall(message, t_detect)`` once and
+    return.  The limits cannot be checked without samples, and a hung fetch
+    blocks for its whole timeout, so this runs in a thread of its own."""
+    prev = time.monotonic()
+    seen_t = last_block_t()
+    quiet = 0.0
+    while not stop.wait(STALL_POLL_S):
+        if not keep_watching():
+            return
+        now = time.monotonic()
+        t = last_block_t()
+        if t != seen_t:
+            seen_t = t
+            quiet = now - seen_t
+        else:
+            # Time this thread itself did not run (the whole process
+            # descheduled on a busy machine) is not counted: the digitizer
+            # was not seen to stall then.
+            quiet += min(now - prev, STALL_GAP_CAP_S)
+        prev = now
+        if quiet > deadline_s:
+            on_stall(f"digitizer: no new samples for {1e3 * (now - seen_t):.0f} ms "
+                     f"(deadline {1e3 * deadline_s:.0f} ms)", now)
+            return
 
 
 # --------------------------------------------------------------------- conditioning

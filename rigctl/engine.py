@@ -38,7 +38,7 @@ import numpy as np
 
 from identify.runfile import ChannelSpec
 
-from .acquisition import Acquisition, BlockPath, Conditioner, Ring
+from .acquisition import Acquisition, BlockPath, Conditioner, Ring, watch_stall
 from .blocks import Block
 from .drivers import RigError
 from .level import LevelNotReachable
@@ -73,10 +73,6 @@ MONITOR_PERIOD_S = 0.1
 POLL_TIMEOUT_S = 1.0
 #: The generator's heartbeat runs when the plan has not used it for this long [s].
 GEN_IDLE_S = 0.3
-#: How often the stall watch looks at the acquisition's last block [s].
-STALL_POLL_S = 0.01
-#: Longest interval between two stall-watch polls counted as observed [s].
-STALL_GAP_CAP_S = 0.05
 #: Ring buffer of conditioned samples the plan reads [s].
 RING_S = 20.0
 #: Steps of an amplitude ramp (one per block): switching on, off and level steps.
@@ -435,30 +431,11 @@ class Engine:
                 return
 
     def _stall_watch(self) -> None:
-        """No new digitizer block within the stall deadline is a fault: the
-        limits cannot be checked without samples (the fetch itself may hang
-        for its whole timeout)."""
         acq = self.acq
-        prev = time.monotonic()
-        seen_t = acq.last_block_t
-        quiet = 0.0
-        while not self.monitor_stop.wait(STALL_POLL_S):
-            if self.shutdown.tripped or acq.stop_flag.is_set() or not acq.is_alive():
-                return
-            now = time.monotonic()
-            if acq.last_block_t != seen_t:
-                seen_t = acq.last_block_t
-                quiet = now - seen_t
-            else:
-                # Time this thread itself did not run (the whole process
-                # descheduled on a busy machine) is not counted: the
-                # digitizer was not seen to stall then.
-                quiet += min(now - prev, STALL_GAP_CAP_S)
-            prev = now
-            if quiet > self.stall_deadline_s:
-                self.fault(f"digitizer: no new samples for {1e3 * (now - seen_t):.0f} ms "
-                           f"(deadline {1e3 * self.stall_deadline_s:.0f} ms)", t_detect=now)
-                return
+        watch_stall(lambda: acq.last_block_t, self.stall_deadline_s, self.monitor_stop,
+                    lambda message, t: self.fault(message, t_detect=t),
+                    lambda: not (self.shutdown.tripped or acq.stop_flag.is_set()
+                                 or not acq.is_alive()))
 
     # ------------------------------------------------------------ the run
 

@@ -142,8 +142,9 @@ class _Stopper:
 
 
 class _StallWatch(threading.Thread):
-    """During the loop check: no new block within the run's stall deadline
-    switches the drive off at once (a hung fetch blocks for its timeout)."""
+    """During the loop check: the run's stall watch (no new block within the
+    deadline switches the drive off at once; a hung fetch blocks for its
+    timeout)."""
 
     def __init__(self, rig, deadline_s):
         super().__init__(name="check-stall-watch", daemon=True)
@@ -151,16 +152,15 @@ class _StallWatch(threading.Thread):
         self.deadline_s = deadline_s
         self.last = time.monotonic()
         self.stop = threading.Event()
-        self.problem = None
+        self.problem: str | None = None
+
+    def _stalled(self, message: str, t_detect: float) -> None:
+        self.problem = message
+        Shutdown(self.rig).make_safe()
 
     def run(self):
-        while not self.stop.wait(0.005):
-            quiet = time.monotonic() - self.last
-            if quiet > self.deadline_s:
-                self.problem = (f"digitizer: no new samples for {1e3 * quiet:.0f} ms (deadline "
-                                f"{1e3 * self.deadline_s:.0f} ms)")
-                Shutdown(self.rig).make_safe()
-                return
+        from ..acquisition import watch_stall
+        watch_stall(lambda: self.last, self.deadline_s, self.stop, self._stalled)
 
 
 def _acquire(dig, n, labels, fs, on_block=None, stopper=None, block=None, watch=None):
