@@ -303,10 +303,20 @@ class ScpiInstrument(Instrument):
             raise ProtocolError(self.resource, "bad *OPC? reply", reply.encode("latin-1", "replace"))
 
     # -- binary blocks ------------------------------------------------------
-    def read_block(self) -> bytes:
-        """Read one IEEE 488.2 definite-length block ``#<n><len><bytes>`` + terminator."""
+    def read_block(self, indefinite_bytes: int | None = None) -> bytes:
+        """Read one IEEE 488.2 definite-length block ``#<n><len><bytes>`` + terminator;
+        with ``indefinite_bytes``, an indefinite ``#0`` block of that many bytes
+        is taken too (IEEE 488.2 7.7.6.2: ``#0`` data ends at the terminator)."""
         with self._lock:
             head = self._guard(self.adapter.read_exact, 2)
+            if head == b"#0" and indefinite_bytes is not None:
+                payload = self._guard(self.adapter.read_exact, indefinite_bytes)
+                term = self._guard(self.adapter.read_line)
+                if term.strip(b"\r\n") != b"":
+                    self._stale = True
+                    raise ProtocolError(self.resource, "indefinite block longer than asked for",
+                                        term[:16])
+                return payload
             if head[:1] != b"#" or not head[1:2].isdigit() or head[1:2] == b"0":
                 self._stale = True
                 raise ProtocolError(self.resource, "expected a definite-length block", head)
@@ -319,7 +329,7 @@ class ScpiInstrument(Instrument):
             term = self._guard(self.adapter.read_line)
             if term.strip(b"\r\n") != b"":
                 self._stale = True
-                raise ProtocolError(self.resource, "junk after binary block", term)
+                raise ProtocolError(self.resource, "junk after binary block", term[:16])
             return payload
 
     def query_block(self, message: str) -> bytes:

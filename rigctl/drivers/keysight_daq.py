@@ -129,29 +129,7 @@ class TruevoltMeter(ScpiInstrument):
 
     def read_real_block(self, expected: int) -> bytes:
         """A definite block, or an indefinite ``#0`` one of ``expected`` bytes."""
-        with self._lock:
-            head = self._guard(self.adapter.read_exact, 2)
-            if head == b"#0":
-                payload = self._guard(self.adapter.read_exact, expected)
-                term = self._guard(self.adapter.read_line)
-                if term.strip(b"\r\n") != b"":
-                    self._stale = True
-                    raise ProtocolError(self.resource, "indefinite block longer than asked for",
-                                        term[:16])
-                return payload
-            if head[:1] != b"#" or not head[1:2].isdigit():
-                self._stale = True
-                raise ProtocolError(self.resource, "expected a binary block", head)
-            digits = self._guard(self.adapter.read_exact, int(head[1:2]))
-            if not digits.isdigit():
-                self._stale = True
-                raise ProtocolError(self.resource, "bad block length", head + digits)
-            payload = self._guard(self.adapter.read_exact, int(digits))
-            term = self._guard(self.adapter.read_line)
-            if term.strip(b"\r\n") != b"":
-                self._stale = True
-                raise ProtocolError(self.resource, "junk after binary block", term[:16])
-            return payload
+        return self.read_block(indefinite_bytes=expected)
 
 
 class KeysightDaq(ChannelBank):
