@@ -23,3 +23,16 @@ def save_figure(fig, path, *, dpi: float = 130, make_parents: bool = True) -> Pa
     finally:
         plt.close(fig)
     return path
+
+
+def legend_entries(axes) -> tuple[list, list[str]]:
+    """(handles, labels) of ``axes`` with each label once, in first-seen order:
+    one figure legend for panels that draw the same curves."""
+    handles: list = []
+    labels: list[str] = []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    return handles, labels

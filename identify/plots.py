@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .conditioning import hinge_data
-from .figures import save_figure
+from .figures import legend_entries, save_figure
 from .forcestate import axis_labels
 from .hinge import restoring_force
 
@@ -147,12 +147,7 @@ def _frequency_figure(S: _Segments, row, path: Path) -> Path:
                     va="center", transform=ax.transAxes)
     axes[-1][0].set_xlabel("time [s]")
     axes[-1][1].set_xlabel(lab["theta"])
-    handles, labels = [], []
-    for ax in axes[:, 0]:
-        for h, l in zip(*ax.get_legend_handles_labels()):
-            if l not in labels:
-                handles.append(h)
-                labels.append(l)
+    handles, labels = legend_entries(axes[:, 0])
     head = 1.3  # inches above the panels for the titles and the legend
     H = fig.get_figheight()
     fig.suptitle(f"{freq_label(row.frequency_hz)} Hz: measured {lab['f_name']} against the Eq. 3 model",

@@ -40,7 +40,7 @@ import numpy as np
 from .. import catalogue as cat
 from ..atomic import write_text_atomic as _write_text
 from ..conditioning import hinge_channels
-from ..figures import save_figure
+from ..figures import legend_entries, save_figure
 from ..forcestate import axis_labels
 from ..simulate import simulate_hinge
 from . import search as ex
@@ -796,12 +796,7 @@ def plot_response(M: _Models, rec, path: Path, d: dict | None = None) -> Path:
             ax_e.set_xlabel("time in the recording [s]")
             ax_e.set_title("error of the simulation", fontsize=9.5, loc="left")
     axes[-1][0].set_xlabel("time in the recording [s]")
-    handles, labels = [], []
-    for ax in axes[:, 0]:
-        for h, l in zip(*ax.get_legend_handles_labels()):
-            if l not in labels:
-                handles.append(h)
-                labels.append(l)
+    handles, labels = legend_entries(axes[:, 0])
     H = fig.get_figheight()
     fig.suptitle(f"Simulated against recorded response: the recorded {lab['f_name'].split()[-1]} "
                  f"driven through each model", fontsize=12.5, y=1 - 0.12 / H, va="top")
