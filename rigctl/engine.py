@@ -45,6 +45,7 @@ from .level import LevelNotReachable
 from .procedures import SegmentResult, procedure_for
 from .safety import (
     DRIVE_OFF_DEADLINE_S,
+    DRIVE_OFF_STEPS,
     EXIT_FAULT,
     EXIT_INTERNAL,
     EXIT_INTERRUPT,
@@ -279,8 +280,7 @@ class Engine:
         """One ``shutdown_step`` event per step (at its completion) and an
         ``output_off`` event at the moment the drive was off, with the latency."""
         rows = [(st.t_done, "shutdown_step", st.text(t0)) for st in steps]
-        done = [st for st in steps if st.ok and st.what in ("generator output off",
-                                                             "amplifier disabled")]
+        done = [st for st in steps if st.ok and st.what in DRIVE_OFF_STEPS]
         if done:
             first = min(done, key=lambda st: st.t_done)
             lat = first.t_done - t0

@@ -363,7 +363,10 @@ class Shutdown:
             self._ramp(gen, ramp_s)
         th = None
         if amp is not None:
-            th = threading.Thread(target=self._tell, args=(amp, "disable", "amplifier disabled"),
+            # an amplifier without remote control names its own step (its
+            # disable() only confirms the generator's output off)
+            step = getattr(amp, "DISABLE_STEP", "amplifier disabled")
+            th = threading.Thread(target=self._tell, args=(amp, "disable", step),
                                   name="shutdown-amplifier", daemon=True)
             th.start()
         if gen is not None:

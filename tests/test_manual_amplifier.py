@@ -63,6 +63,11 @@ def test_a_run_with_yes_records_that_the_gain_was_not_confirmed(manual_rig, tmp_
     assert amp["shutdown"].startswith("generator output off only")
     assert amp["gain_v_per_v"] == 10.0
     assert any(k == "output_off" and "within" in m for k, m in events), events
+    # the shutdown names what happened: the generator off, no amplifier disabled
+    steps = [m for k, m in events if k == "shutdown_step"]
+    assert any(m.startswith("generator output off") for m in steps), steps
+    assert any(m.startswith(ManualAmplifier.DISABLE_STEP) for m in steps), steps
+    assert not any("amplifier disabled" in m for m in steps), steps
 
 
 def test_disable_returns_when_the_generator_output_is_off():

@@ -229,6 +229,9 @@ class ManualAmplifier(PowerAmplifier):
 
     NAME = "manual amplifier"
     ROLE = "amplifier"
+    #: the shutdown step this driver's disable() is recorded as: it disables
+    #: nothing, it confirms that the generator's output is off
+    DISABLE_STEP = "manual amplifier: generator output confirmed off"
     TRANSPORT = "none"
     #: how long disable() waits for the generator's output off before doing it
     OFF_WAIT_S = 3.0
