@@ -161,11 +161,11 @@ def start_sim(*, fast: bool, config_path=None, rig: RigFile | None = None):
                        options=cfg.sim)
     sim.start()
     if rig is not None and rig.manual_amplifier:
-        _operator_switches_on(sim, rig)
+        operator_switches_on(sim, rig)
     return sim
 
 
-def _operator_switches_on(sim, rig: RigFile) -> None:
+def operator_switches_on(sim, rig: RigFile) -> None:
     """A manual amplifier on the simulated rig: the operator's part (gain set, stage
     on) done on the simulated amplifier's front panel, its serial protocol."""
     from .drivers import AsciiPowerAmplifier

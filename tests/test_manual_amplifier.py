@@ -103,3 +103,33 @@ def test_disable_returns_when_the_generator_output_is_off():
             rig.close()
     with pytest.raises(RigError, match="no remote control"):
         ManualAmplifier(10.0).disable()
+
+
+def test_rigctl_sim_with_a_manual_amplifier_serves_its_stage_switched_on(manual_rig):
+    """`rigctl sim --rig` with a manual amplifier: the operator's part is done
+    (stage on, the sheet's gain), as run/check --sim do, so a rigctl on another
+    terminal drives the shaker."""
+    import signal
+
+    from rigctl.drivers import AsciiPowerAmplifier
+
+    p = subprocess.Popen([RIGCTL, "sim", "--fast", "--rig", str(manual_rig)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        res = {}
+        while len(res) < 4:
+            line = p.stdout.readline()
+            assert line, p.stderr.read()
+            name, _, value = line.strip().partition(": ")
+            res[name] = value
+        amp = AsciiPowerAmplifier.open(res["amplifier"])
+        try:
+            st = amp.status()
+            assert st.enabled and st.ok
+            assert amp.gain == pytest.approx(10.0)
+        finally:
+            amp.close()
+    finally:
+        p.send_signal(signal.SIGINT)
+        p.wait(20)
+    assert p.returncode == 0

@@ -25,7 +25,8 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from ..rig_setup import sim_data_from_args
+    from ..rig_setup import operator_switches_on, sim_data_from_args
+    from ..rigfile import load_rig_arg
     from ..sim.faults import FaultConfigError
     from ..sim.rig import SimConfigError, SimulatedRig, load_sim_config
 
@@ -49,6 +50,11 @@ def run(args) -> int:
             rig.start()
         except OSError as exc:
             raise UsageError(f"cannot start the simulated instruments: {exc}") from None
+        rig_file = load_rig_arg(args)
+        if rig_file is not None and rig_file.manual_amplifier:
+            # a rig without remote amplifier control: the operator's part
+            # (gain set, stage on) is done here, as run/check --sim do
+            operator_switches_on(rig, rig_file)
         for name, resource in rig.resources().items():
             print(f"{name}: {resource}")
         print(f"# {'fast' if rig.fast else 'real-time'} simulation running; Ctrl-C stops it",
