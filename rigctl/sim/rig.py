@@ -171,6 +171,9 @@ def load_sim_config(path=None, data: dict | None = None) -> SimConfigFile:
 
 
 def _channel_names(config) -> tuple[str, ...]:
+    own = getattr(config, "channels", None)      # e.g. the modal-test set-up's
+    if own:
+        return tuple(own)
     try:
         from .config import CHANNELS
         return tuple(CHANNELS)
