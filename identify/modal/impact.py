@@ -59,12 +59,12 @@ class ImpactSettings:
 
 def find_trigger(force: np.ndarray, level: float, start: int = 0) -> int | None:
     """Index of the first sample at or after ``start`` where |force| rises
-    through ``level`` (from below), or None."""
-    a = np.abs(np.asarray(force[start:], dtype=float))
-    above = a >= level
-    if not above.any():
-        return None
-    idx = np.flatnonzero(above & ~np.concatenate(([False], above[:-1])))
+    through ``level`` (the sample before it below; the one before ``start``
+    counts), or None."""
+    above = np.abs(np.asarray(force, dtype=float)) >= level
+    rising = above.copy()
+    rising[1:] &= ~above[:-1]
+    idx = np.flatnonzero(rising[start:])
     return int(start + idx[0]) if idx.size else None
 
 

@@ -31,6 +31,8 @@ def add_arguments(p) -> None:
                    help="with --sim: faster than real time")
     p.add_argument("--sim-config", metavar="FILE",
                    help="with --sim: simulator config (physics, [sim], [faults.*])")
+    p.add_argument("--yes", action="store_true",
+                   help="unattended: no prompt at the rig (impact plans: prompt = 'none')")
     add_plan_arguments(p)
 
 
@@ -47,14 +49,18 @@ def connect(args, plan):
     if getattr(args, "sim", False):
         from ..sim.faults import FaultConfigError
         from ..sim.rig import SimConfigError
+        own = getattr(plan, "start_sim", None)     # a kind with its own set-up (impact)
         try:
-            sim = start_sim(fast=bool(args.fast), config_path=getattr(args, "sim_config", None))
-        except (SimConfigError, FaultConfigError) as exc:
+            if own is not None:
+                sim, sensors = own(fast=bool(args.fast), config_path=getattr(args, "sim_config", None))
+            else:
+                sim = start_sim(fast=bool(args.fast), config_path=getattr(args, "sim_config", None))
+                sensors = sensors_from_sim_config(sim.config)
+        except (SimConfigError, FaultConfigError, ValueError) as exc:
             raise _usage(str(exc)) from None
         except OSError as exc:
             raise _usage(f"cannot start the simulated instruments: {exc}") from None
         resources = sim.resources()
-        sensors = sensors_from_sim_config(sim.config)
     else:
         if getattr(args, "fast", False) or getattr(args, "sim_config", None):
             raise _usage("--fast and --sim-config need --sim")
@@ -72,6 +78,8 @@ def run(args) -> int:
         plan = load_plan(args.plan, overrides_from_args(args), simulated=bool(args.sim))
     except PlanError as exc:
         raise _usage(str(exc)) from None
+    if getattr(args, "yes", False) and hasattr(plan, "prompt"):
+        plan.prompt = "none"
     out = Path(args.out) if args.out else Path(time.strftime("run-%Y%m%d-%H%M%S.h5", time.gmtime()))
     try:
         # A new folder for a run is what an engineer means by --out runs/today/x.h5.
@@ -157,6 +165,10 @@ def execute(rig, plan, out, *, overwrite=False, simulated=False, printer=None, e
     except StreamError as exc:
         Shutdown(rig).make_safe()
         raise _usage(str(exc)) from None
+    finish = getattr(plan, "finish_run_file", None)      # results written after the stream
+    if finish is not None and eng.summary is not None:
+        n = finish(out, eng)
+        say(f"# wrote the FRFs of {n} points into {out}")
     trip = eng.shutdown.trip
     if trip is not None:
         print(f"rigctl: run stopped: {trip.kind}: {trip.message}", file=sys.stderr)

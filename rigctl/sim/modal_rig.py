@@ -21,7 +21,7 @@ amplifier are served but drive nothing.
   stiffness), the peak force scattered by ``peak_scatter`` (an operator's
   hand); hit numbers in ``double_hits`` get a second, weaker impact
   ``double_hit_delay_s`` later, those in ``overload_hits`` a blow of
-  ``overload_factor`` × the peak.
+  ``overload_peak_n``.
 * **LDV.**  Measures the velocity along the model DOF it points at (moved per
   point); decoder noise (RMS) and range (the output clips beyond it).
 * **The operator.**  :meth:`ModalPhysics.operator_point` points the LDV or
@@ -31,6 +31,7 @@ amplifier are served but drive nothing.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -92,7 +93,7 @@ class HammerConfig:
     double_hit_delay_s: float = 0.004
     double_hit_fraction: float = 0.35
     overload_hits: list = field(default_factory=list)
-    overload_factor: float = 40.0
+    overload_peak_n: float = 215.0            # just inside the default input range (222 N)
 
     @property
     def pulse_width_s(self) -> float:
@@ -217,7 +218,7 @@ class ModalPhysics:
             k = self.hits_scheduled
             peak = h.peak_n * max(0.2, 1 + h.peak_scatter * float(self._rng.standard_normal()))
             if k in h.overload_hits:
-                peak *= h.overload_factor
+                peak = h.overload_peak_n
             self._pulses.append(_Pulse(t, h.pulse_width_s, peak))
             if k in h.double_hits:
                 self._pulses.append(_Pulse(t + h.pulse_width_s + h.double_hit_delay_s,
@@ -317,3 +318,65 @@ def start_modal_rig(config: ModalRigConfig | None = None, *, fast: bool = True):
                        options=SimOptions(fast=fast, iepe_sensors=["force"]))
     rig.start()
     return rig
+
+
+def _table(where: str, cls, table, skip=()) -> dict:
+    if not isinstance(table, dict):
+        raise ValueError(f"{where}: [{where.split(':')[-1].strip()}] must be a table")
+    names = {f.name: f for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else {}
+    out = {}
+    for key, value in table.items():
+        if key not in names or key in skip:
+            raise ValueError(f"{where}: unknown key {key!r}; expected one of "
+                             f"{', '.join(k for k in names if k not in skip)}")
+        default = getattr(cls(), key) if key not in ("model_toml",) else None
+        if isinstance(default, list):
+            ok = isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool)
+                                                 for v in value)
+        elif isinstance(default, dict):
+            ok = isinstance(value, dict) and all(isinstance(v, (int, float))
+                                                 and not isinstance(v, bool) for v in value.values())
+        else:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value >= 0
+        if not ok:
+            raise ValueError(f"{where}: {key} = {value!r}: expected "
+                             + ("a list of hit numbers" if isinstance(default, list) else
+                                "a table of parameter factors" if isinstance(default, dict) else
+                                "a number >= 0"))
+        out[key] = value
+    return out
+
+
+def load_modal_config(path) -> ModalRigConfig:
+    """The modal set-up from a TOML file: ``[modal]`` (``model`` = an
+    ``identify update`` model file, relative to this file; ``true_factors``;
+    ``suspension_hz``, ``suspension_damping``, ``modal_damping``,
+    ``sample_rate_hz``, ``force_volts_per_n``, ``seed``), ``[hammer]``
+    (:class:`HammerConfig` keys), ``[ldv]`` (:class:`LdvConfig` keys).
+    A problem is a ValueError of one line naming the file and key."""
+    p = Path(path)
+    where = str(p)
+    try:
+        doc = tomllib.loads(p.read_text())
+    except OSError as exc:
+        raise ValueError(f"{where}: cannot read: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{where}: not valid TOML: {exc}") from None
+    unknown = sorted(set(doc) - {"modal", "hammer", "ldv"})
+    if unknown:
+        raise ValueError(f"{where}: unknown table [{unknown[0]}]; expected [modal], [hammer], [ldv]")
+    modal = dict(doc.get("modal", {}))
+    model = modal.pop("model", None)
+    keys = _table(f"{where}: modal", ModalRigConfig, modal,
+                  skip=("model_toml", "model_source", "hammer", "ldv", "channels"))
+    cfg = ModalRigConfig(**keys)
+    if model is not None:
+        mp = p.parent / str(model)
+        try:
+            cfg.model_toml, cfg.model_source = mp.read_text(), str(mp)
+        except OSError as exc:
+            raise ValueError(f"{where}: modal.model = {model!r}: cannot read {mp} "
+                             f"({exc.strerror or exc})") from None
+    cfg.hammer = HammerConfig(**_table(f"{where}: hammer", HammerConfig, doc.get("hammer", {})))
+    cfg.ldv = LdvConfig(**_table(f"{where}: ldv", LdvConfig, doc.get("ldv", {})))
+    return cfg
