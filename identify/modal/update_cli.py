@@ -45,25 +45,40 @@ class Outcome:
     ema: Any = None
 
 
-def measured_modes(meas, peaks_hz, use_ema=True):
+def measured_modes(meas, peaks_hz, use_ema=True, band=None):
     """Measured natural frequencies and shapes on the rows of the reference
     with most rows: by sdypy-EMA (LSCF + LSFD) near the peaks of Σ|H|, or,
     with ``ema = false``, the peaks themselves and quadrature picking (Im H
     at the peak). Returns (f, shapes, column, damping or None, EMAResult or None)."""
     col = max(meas.columns, key=lambda c: len(c.rows))
-    f = meas.freq_hz
+    f, H = meas.freq_hz, col.H
+    if band is not None:
+        # only the update's band: a measured axis reaching down to a free–free
+        # test piece's suspension modes spoils the LSFD shapes (MAC < 0.3)
+        keep = (f >= band[0]) & (f <= band[1])
+        f, H = f[keep], H[:, keep]
+        peaks_hz = np.asarray(peaks_hz)[(np.asarray(peaks_hz) >= band[0])
+                                        & (np.asarray(peaks_hz) <= band[1])]
     if use_ema and len(peaks_hz):
         from .ema import identify_modes
-        r = identify_modes(f, col.H, peaks_hz)
+        r = identify_modes(f, H, peaks_hz)
         return r.freq_hz, r.shapes, col, r.damping, r
     idx = [int(np.argmin(np.abs(f - p))) for p in peaks_hz]
-    shapes = np.column_stack([col.H[:, k].imag for k in idx]) if idx else np.zeros((len(col.rows), 0))
+    shapes = np.column_stack([H[:, k].imag for k in idx]) if idx else np.zeros((len(col.rows), 0))
     return np.asarray(peaks_hz), shapes, col, None, None
 
 
-def _pair(mac_m):
-    """Analytical mode index paired with each measured mode (largest MAC)."""
-    return [int(np.argmax(mac_m[:, j])) for j in range(mac_m.shape[1])]
+def _pair(mac_m, fa=None, f_lo=0.0):
+    """Analytical mode index paired with each measured mode (largest MAC).
+    Rigid-body modes (``fa`` below 1 % of the band's low edge ``f_lo``) are
+    left out: a free–free test piece on a suspension shows them far below any
+    measured mode, and on the measured rows they can out-MAC the elastic one."""
+    m = np.array(mac_m, dtype=float, copy=True)
+    if fa is not None and m.shape[0] == len(fa):
+        rigid = np.asarray(fa) < 0.01 * f_lo
+        if not rigid.all():
+            m[rigid, :] = -1.0
+    return [int(np.argmax(m[:, j])) for j in range(m.shape[1])]
 
 
 def run_update(model_path, measured_paths, groups=None, run=None, verbose=print) -> Outcome:
@@ -118,11 +133,11 @@ def run_update(model_path, measured_paths, groups=None, run=None, verbose=print)
     res = update(model, meas, engine, idx, verbose=say)
     K1, M1 = model.matrices(res.factors)
     lam1, phi1, _ = eigen(K1, M1, o["modes"], 2.5 * f_hi, shift=(2 * np.pi * f_hi) ** 2 * 0.01)
-    fm, shapes, col, damping, ema = measured_modes(meas, peaks, o["ema"])
+    fm, shapes, col, damping, ema = measured_modes(meas, peaks, o["ema"], (f_lo, f_hi))
     mac0 = mac(phi0[col.rows], shapes) if shapes.size else np.zeros((phi0.shape[1], 0))
     mac1 = mac(phi1[col.rows], shapes) if shapes.size else np.zeros((phi1.shape[1], 0))
-    p0, p1 = _pair(mac0), _pair(mac1)
     fa1 = natural_frequencies(lam1)
+    p0, p1 = _pair(mac0, fa0, f_lo), _pair(mac1, fa1, f_lo)
     js = {
         "model": model.sub.name, "dof": model.sub.n, "loss_factor": model.loss_factor,
         "measured_files": meas.sources, "measured_frfs": meas.n_rows,

@@ -48,6 +48,8 @@ __all__ = ["DEFAULT_MODEL_TOML", "DEFAULT_TRUE_FACTORS", "HammerConfig", "LdvCon
            "ModalRigConfig", "ModalPhysics", "MODAL_CHANNELS"]
 
 MODAL_CHANNELS = ("force", "velocity")
+#: an FE mode below this is a rigid-body mode of the free–free model
+RIGID_BELOW_HZ = 0.5
 
 #: the built-in test piece (an ``identify update`` model file): the paper's wing A size
 DEFAULT_MODEL_TOML = """\
@@ -159,9 +161,8 @@ class ModalPhysics:
         lam, phi = sla.eigh(K.toarray(), M.toarray())
         zeta = c.modal_damping if c.modal_damping is not None else self.model.loss_factor / 2
         w_rigid = 2 * math.pi * c.suspension_hz
-        # rigid-body modes (relative to the first elastic one) hang on the suspension
-        lam_scale = max(float(np.max(np.abs(lam))), 1.0)
-        rigid = lam < 1e-8 * lam_scale
+        # rigid-body modes (numerically zero: far below 1 Hz) hang on the suspension
+        rigid = lam < (2 * math.pi * RIGID_BELOW_HZ) ** 2
         w = np.sqrt(np.clip(lam, 0.0, None))
         w[rigid] = w_rigid
         z = np.where(rigid, c.suspension_damping, zeta)
