@@ -10,12 +10,12 @@ test short."""
 
 import json
 import re
-import tomllib
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+import tomllib
 
 from identify.cli import main as identify_main
 from rigctl.cli import main as rigctl_main
