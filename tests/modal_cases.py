@@ -7,35 +7,10 @@ import numpy as np
 
 from identify.modal.frf_io import FRF
 from identify.modal.model_file import parse_model
+from identify.modal.plate_case import PLATE_MODEL_TOML
 from identify.modal.synthetic import receptance
 
-PLATE_TOML = """
-[model]
-name = "A"
-loss_factor = 0.01
-
-[model.plate]
-vertices = [[0, 0], [0.3, 0], [0.3, 0.2], [0, 0.2]]
-thickness = 0.002
-E = 7.0e10
-nu = 0.3
-rho = 2700.0
-divisions = [6, 4]
-element = "tria"
-
-[[group]]
-name = "root"
-region = [[0, 0], [0.1, 0.2]]
-
-[[group]]
-name = "mid"
-region = [[0.1, 0], [0.2, 0.2]]
-
-[[group]]
-name = "tip"
-region = [[0.2, 0], [0.3, 0.2]]
-parameters = ["stiffness", "mass"]
-
+PLATE_TOML = PLATE_MODEL_TOML + """
 [update]
 points = {points}
 {extra}

@@ -43,6 +43,7 @@ import tomllib
 from scipy import signal
 
 from identify.modal.model_file import UpdateModel, parse_model
+from identify.modal.plate_case import PLATE_MODEL_TOML, PLATE_TRUE_FACTORS
 
 __all__ = ["DEFAULT_MODEL_TOML", "DEFAULT_TRUE_FACTORS", "HammerConfig", "LdvConfig",
            "ModalRigConfig", "ModalPhysics", "MODAL_CHANNELS"]
@@ -52,36 +53,10 @@ MODAL_CHANNELS = ("force", "velocity")
 RIGID_BELOW_HZ = 0.5
 
 #: the built-in test piece (an ``identify update`` model file): the paper's wing A size
-DEFAULT_MODEL_TOML = """\
-[model]
-name = "plate"
-loss_factor = 0.01
-
-[model.plate]
-vertices = [[0, 0], [0.3, 0], [0.3, 0.2], [0, 0.2]]
-thickness = 0.002
-E = 7.0e10
-nu = 0.3
-rho = 2700.0
-divisions = [6, 4]
-element = "tria"
-
-[[group]]
-name = "root"
-region = [[0, 0], [0.1, 0.2]]
-
-[[group]]
-name = "mid"
-region = [[0.1, 0], [0.2, 0.2]]
-
-[[group]]
-name = "tip"
-region = [[0.2, 0], [0.3, 0.2]]
-parameters = ["stiffness", "mass"]
-"""
+DEFAULT_MODEL_TOML = PLATE_MODEL_TOML
 
 #: the built-in plate's true factors (parameter name -> factor; others 1)
-DEFAULT_TRUE_FACTORS = {"root.K": 1.2, "mid.K": 0.85, "tip.K": 1.1, "tip.M": 0.95}
+DEFAULT_TRUE_FACTORS = PLATE_TRUE_FACTORS
 
 
 @dataclass
