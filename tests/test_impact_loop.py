@@ -8,6 +8,7 @@ The plate is the full built-in one (105 DOF); the plan measures 21 points with
 2 averages (the example plan docs/plans/impact-plate.toml has 3) to keep the
 test short."""
 
+import io
 import json
 import re
 from pathlib import Path
@@ -122,3 +123,33 @@ def test_the_example_plan_is_valid_and_the_cli_refuses_a_bad_sim_config(tmp_path
     err = capsys.readouterr().err
     assert "sim.toml: hammer: unknown key 'tip'" in err and "Traceback" not in err
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_reference_roving_gives_the_reciprocal_frf_and_the_prompt_waits_for_enter(
+        tmp_path, capsys, monkeypatch):
+    # response roving: LDV at 17, hammer at 9
+    a = tmp_path / "a.h5"
+    assert rigctl_main(["run", str(plan_file(tmp_path, points=[17], averages=1)), "--sim",
+                        "--fast", "--yes", "--out", str(a)]) == 0
+    # reference roving, prompted: hammer at 17, LDV at 9; Enter is pressed once
+    monkeypatch.setattr("sys.stdin", io.StringIO("\n"))
+    b = tmp_path / "b.h5"
+    plan = plan_file(tmp_path, points=[17], averages=1, roving="reference", prompt="enter")
+    assert rigctl_main(["run", str(plan), "--sim", "--fast", "--out", str(b)]) == 0
+    out = capsys.readouterr().out
+    assert ("point p017: LDV at node 9 component 3, hammer at node 17 component 3: 1 hits; "
+            "press Enter when ready") in out
+    with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
+        ga = fa["runs"][list(fa["runs"])[0]]["frf"]["p017"]
+        gb = fb["runs"][list(fb["runs"])[0]]["frf"]["p017"]
+        assert (gb.attrs["response_node"], gb.attrs["reference_node"]) == (9, 17)
+        f = ga["frequency_hz"][()]
+        band = (f > 40) & (f < 700)
+        ha, hb = ga["H1"][()][band], gb["H1"][()][band]
+        # Maxwell's reciprocity: H(9, 17) = H(17, 9), here within the processing's accuracy
+        assert np.median(np.abs(hb / ha - 1)) < 0.005
+    # no answer at the prompt: one line, exit status of a stopped run, no traceback
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))
+    assert rigctl_main(["run", str(plan), "--sim", "--fast", "--out", str(tmp_path / "c.h5")]) != 0
+    err = capsys.readouterr().err
+    assert "no answer at the prompt for point p017" in err and "Traceback" not in err

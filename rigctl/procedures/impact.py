@@ -4,7 +4,7 @@ One segment per measurement point, in the plan's order (``point_order``
 scripts it).  At each point the operator is told where the LDV points and
 where the hammer hits (``prompt = "enter"`` waits for Enter; ``"none"``, or
 ``rigctl run --yes``, runs unattended); on the simulated rig the simulated
-operator moves them and hits.  Hits are found on the force channel (trigger
+operator then moves them and hits.  Hits are found on the force channel (trigger
 with pre-trigger), checked (overload, double hit: rejected with the reason,
 as an ``impact`` event and a status line) until ``averages`` are accepted;
 H1, H2 and the coherence (:mod:`identify.modal.impact`, pyFRF) are then
@@ -208,9 +208,14 @@ def run_impact(run: RunContext, seg: PlannedSegment, n_segs: int) -> None:
                        "operator_hits", None) and run.rig.sim.physics
     where = (f"point {name}: LDV at node {resp[0]} component {resp[1]}, hammer at node "
              f"{ref[0]} component {ref[1]}: {plan.averages} hits")
-    if plan.prompt == "enter" and operator is None:
+    if plan.prompt == "enter":
         run.status_line(seg.index, n_segs, where + "; press Enter when ready")
-        input()
+        try:
+            input()
+        except EOFError:
+            raise RuntimeError(f"no answer at the prompt for point {name} (standard input is "
+                               "closed); give --yes or prompt = 'none' for an unattended "
+                               "run") from None
     else:
         run.status_line(seg.index, n_segs, where)
     if operator:
