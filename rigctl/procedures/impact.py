@@ -18,14 +18,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from identify.modal.impact import ImpactSettings, check_hit, estimate_frf, find_trigger
-
 from ..plans import Limits, PlanBase, PlanError, PlannedSegment, check_positive, plan_kind
 from .base import RunContext, SegmentResult, procedure
+
+if TYPE_CHECKING:
+    from identify.modal.impact import ImpactSettings
 
 __all__ = ["ImpactPlan", "run_impact", "write_frfs"]
 
@@ -140,7 +141,10 @@ class ImpactPlan(PlanBase):
                                0.0, per_point, self.rest_s)
                 for i in range(len(self.visits()))]
 
-    def settings(self, fs: float, force_range_n: float) -> ImpactSettings:
+    def settings(self, fs: float, force_range_n: float) -> "ImpactSettings":
+        # imported here: pyFRF's import (pydantic, pyExSi) is slow, and every
+        # rigctl command imports all plan kinds (a signal's drive-off was late)
+        from identify.modal.impact import ImpactSettings
         over = self.force_overload_n or 0.95 * force_range_n
         return ImpactSettings(fs=fs, record_s=self.record_s, pre_trigger_s=self.pre_trigger_s,
                               trigger_n=self.trigger_n, force_window_s=self.force_window_s,
@@ -198,6 +202,7 @@ def _force_range_n(run: RunContext) -> float:
 
 @procedure("impact")
 def run_impact(run: RunContext, seg: PlannedSegment, n_segs: int) -> None:
+    from identify.modal.impact import check_hit, estimate_frf, find_trigger
     plan: ImpactPlan = run.plan
     name, resp, ref = plan.visits()[seg.index]
     s = plan.settings(run.fs, _force_range_n(run))
