@@ -440,15 +440,27 @@ def rig_from_args(args, plan) -> Rig:
     if getattr(args, "sim", False):
         from .sim.faults import FaultConfigError
         from .sim.rig import SimConfigError
+        own = getattr(plan, "start_sim", None)     # a kind with its own set-up (impact)
+        own_sensors = None
         try:
-            sim = start_sim(fast=bool(args.fast), config_path=getattr(args, "sim_config", None),
-                            rig=rig)
+            if own is not None:
+                try:
+                    sim, own_sensors = own(fast=bool(args.fast),
+                                           config_path=getattr(args, "sim_config", None))
+                except ValueError as exc:
+                    raise UsageError(str(exc)) from None
+            else:
+                sim = start_sim(fast=bool(args.fast),
+                                config_path=getattr(args, "sim_config", None), rig=rig)
         except (SimConfigError, FaultConfigError) as exc:
             raise UsageError(str(exc)) from None
         except OSError as exc:
             raise UsageError(f"cannot start the simulated instruments: {exc}") from None
         resources = sim.resources()
-        sensors = None if rig is not None else sensors_from_sim_config(sim.config)
+        if own_sensors is not None:
+            sensors = own_sensors
+        else:
+            sensors = None if rig is not None else sensors_from_sim_config(sim.config)
     else:
         if getattr(args, "fast", False) or getattr(args, "sim_config", None):
             raise UsageError("--fast and --sim-config need --sim")

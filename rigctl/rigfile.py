@@ -524,8 +524,9 @@ def add_rig_arguments(p, *, run_options: bool = True) -> None:
                         "length, limits (rigctl rig-template writes an example)")
     if run_options:
         p.add_argument("--yes", action="store_true",
-                       help="do not ask the operator to confirm a manual amplifier's gain "
-                            "(the run file says it was not confirmed)")
+                       help="unattended: do not ask the operator to confirm a manual "
+                            "amplifier's gain (the run file says it was not confirmed); "
+                            "impact plans: no prompt per point (prompt = 'none')")
         p.add_argument("--record-transcripts", metavar="DIR",
                        help="record every instrument's session as JSON lines "
                             "(DIR/<instrument>.jsonl; rigctl.drivers.transcript)")

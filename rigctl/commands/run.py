@@ -53,6 +53,8 @@ def run(args) -> int:
         plan = load_plan(args.plan, overrides_from_args(args), simulated=bool(args.sim or args.rig))
     except PlanError as exc:
         raise _usage(str(exc)) from None
+    if getattr(args, "yes", False) and hasattr(plan, "prompt"):
+        plan.prompt = "none"
     out = Path(args.out) if args.out else Path(time.strftime("run-%Y%m%d-%H%M%S.h5", time.gmtime()))
     try:
         # A new folder for a run is what an engineer means by --out runs/today/x.h5.
@@ -138,6 +140,10 @@ def execute(rig, plan, out, *, overwrite=False, simulated=False, printer=None, e
     except StreamError as exc:
         Shutdown(rig).make_safe()
         raise _usage(str(exc)) from None
+    finish = getattr(plan, "finish_run_file", None)      # results written after the stream
+    if finish is not None and eng.summary is not None:
+        n = finish(out, eng)
+        say(f"# wrote the FRFs of {n} points into {out}")
     trip = eng.shutdown.trip
     if trip is not None:
         print(f"rigctl: run stopped: {trip.kind}: {trip.message}", file=sys.stderr)
