@@ -86,7 +86,7 @@ from typing import ClassVar, TypeVar
 import tomllib
 
 __all__ = ["PlanError", "Limits", "Instruments", "PlanBase", "SteppedSine", "Sweep", "Random",
-           "Plan", "PlannedSegment", "BUILTIN", "KINDS", "plan_kind", "plan_kinds",
+           "Plan", "PlannedSegment", "BUILTIN", "builtin_names", "KINDS", "plan_kind", "plan_kinds",
            "builtin_plan", "load_plan", "plan_from_dict", "add_plan_arguments",
            "overrides_from_args", "LEVEL_UNITS", "NYQUIST_FRACTION", "RANDOM_CREST_FACTOR",
            "check_frequency", "check_positive"]
@@ -392,11 +392,22 @@ def builtin_plan(name: str) -> Plan:
             band_hz=(10.0, 400.0), levels_rms=[0.31, 5.07, 26.6], level_units="m/s^2",
             control_channel="acceleration", duration_s=20.0, rest_s=1.0,
             sample_rate_hz=10240.0, arm_length_m=0.1)
-    raise PlanError(f"unknown plan {name!r}; built-in plans: {', '.join(BUILTIN)}, "
+    cls = plan_kinds().get(name)
+    if cls is not None and hasattr(cls, "builtin"):
+        return cls.builtin()
+    raise PlanError(f"unknown plan {name!r}; built-in plans: {', '.join(builtin_names())}, "
                     f"or the path of a .toml plan file")
 
 
 BUILTIN = ("stepped-sine", "sweep", "random")
+
+
+def builtin_names() -> tuple[str, ...]:
+    """The built-in plans: the three above, then every kind (a module of
+    :mod:`rigctl.procedures`) whose plan class offers a ``builtin()`` plan
+    under its kind's name, so that a new kind brings its own example plan."""
+    return BUILTIN + tuple(k for k, cls in plan_kinds().items()
+                           if k not in BUILTIN and hasattr(cls, "builtin"))
 
 
 # ---------------------------------------------------------------- building from dicts
@@ -518,8 +529,9 @@ def plan_from_dict(d: dict, source=None) -> Plan:
     base = d.get("base")
     kind = d.get("kind")
     if base is not None:
-        if not isinstance(base, str) or base not in BUILTIN:
-            raise PlanError(f"base = {base!r}: expected one of {', '.join(BUILTIN)}", source)
+        if not isinstance(base, str) or base not in builtin_names():
+            raise PlanError(f"base = {base!r}: expected one of {', '.join(builtin_names())}",
+                            source)
         plan = builtin_plan(base)
         if kind is not None and kind != plan.kind:
             raise PlanError(f"kind = {kind!r} contradicts base = {base!r} (a {plan.kind} plan)", source)
@@ -545,12 +557,12 @@ def load_plan(name_or_path, overrides: dict | None = None, *, simulated: bool = 
     """
     src = str(name_or_path)
     source = None
-    if src in BUILTIN:
+    if src in builtin_names():
         plan = builtin_plan(src)
     else:
         path = Path(src)
         if path.suffix.lower() != ".toml" and not path.exists():
-            raise PlanError(f"unknown plan {src!r}; built-in plans: {', '.join(BUILTIN)}, "
+            raise PlanError(f"unknown plan {src!r}; built-in plans: {', '.join(builtin_names())}, "
                             f"or the path of a .toml plan file")
         source = str(path)
         try:

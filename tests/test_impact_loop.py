@@ -153,3 +153,23 @@ def test_reference_roving_gives_the_reciprocal_frf_and_the_prompt_waits_for_ente
     assert rigctl_main(["run", str(plan), "--sim", "--fast", "--out", str(tmp_path / "c.h5")]) != 0
     err = capsys.readouterr().err
     assert "no answer at the prompt for point p017" in err and "Traceback" not in err
+
+
+def test_rigctl_run_impact_is_the_example_plan_file():
+    """`rigctl run impact` (a built-in name the kind's module brings) is the plan of
+    docs/plans/impact-plate.toml but for its name; an unknown name lists it."""
+    import dataclasses
+
+    from rigctl.plans import PlanError, builtin_names, load_plan
+
+    assert "impact" in builtin_names()
+    built = load_plan("impact", simulated=True)
+    doc = load_plan(Path(__file__).parents[1] / "docs" / "plans" / "impact-plate.toml",
+                    simulated=True)
+    a, b = dataclasses.asdict(built), dataclasses.asdict(doc)
+    for key in ("name", "source"):
+        a.pop(key, None)
+        b.pop(key, None)
+    assert a == b
+    with pytest.raises(PlanError, match=r"built-in plans: stepped-sine, sweep, random, impact"):
+        load_plan("impactt")

@@ -43,6 +43,22 @@ def _whole(key: str, v: float, source) -> int:
     return int(v)
 
 
+#: The built-in ``impact`` plan: the hammer at node 9 (w) of the built-in
+#: plate, the LDV at 21 of its 35 nodes (20 % of the 105 DOF, as in the
+#: paper), 3 accepted hits per point.
+BUILTIN_PLATE_TEST: dict[str, Any] = {
+    "kind": "impact", "name": "impact",
+    "description": "free-free plate, roving LDV, hammer at node 9",
+    "sample_rate_hz": 12800.0,
+    "points": [1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31, 33, 35, 2, 6, 16],
+    "component": 3, "reference_node": 9, "reference_component": 3, "roving": "response",
+    "prompt": "enter", "levels": [20.0], "averages": 3, "max_rejects": 10, "record_s": 2.0,
+    "pre_trigger_s": 0.01, "trigger_n": 5.0, "force_window_s": 0.005, "exponential_end": 1.0,
+    "double_hit_fraction": 0.1, "quantity": "mobility", "frf_max_hz": 1000.0,
+    "limits": {"force_n": 250.0},
+}
+
+
 @plan_kind
 @dataclass(kw_only=True)
 class ImpactPlan(PlanBase):
@@ -73,6 +89,17 @@ class ImpactPlan(PlanBase):
     quantity: str = "mobility"
     frf_max_hz: float = 1000.0
     hit_timeout_s: float = 60.0
+
+    @classmethod
+    def builtin(cls) -> "ImpactPlan":
+        """``rigctl run impact``: a roving-LDV test of the simulated free–free
+        plate (``docs/plans/impact-plate.toml`` is the same plan as a file to
+        edit; a test keeps the two equal)."""
+        from ..plans import plan_from_dict
+        plan = plan_from_dict(dict(BUILTIN_PLATE_TEST, limits=dict(BUILTIN_PLATE_TEST["limits"])),
+                              "built-in plan 'impact'")
+        assert isinstance(plan, cls)
+        return plan
 
     def check_kind(self, source):
         if not self.points:
