@@ -51,6 +51,7 @@ def make_data(a, path):
     plus the second-order residual: not exact receptances of the model, but
     both sides update against the same data, so their factors are comparable."""
     import numpy as np
+
     from identify.modal.synthetic import receptance
     m = model(a.nx, a.ny, a.points)
     w = np.flatnonzero(m.sub.dof_map[:, 1] == 3)
@@ -76,6 +77,7 @@ def make_data(a, path):
 
 def child(part, a, data):
     import numpy as np
+
     from identify.modal.rfm import DirectFRF, MeasuredColumn, MeasuredSet, ModalFRF, update
     m = model(a.nx, a.ny, a.points)
     d = np.load(data)

@@ -59,12 +59,28 @@ class MeasuredSet:
         return sum(len(c.rows) for c in self.columns)
 
 
-def eigen(K, M, n_modes=None, f_cut_hz=None, shift=None, k_hint=None):
+def shifted_lu(K, M, s):
+    """SuperLU factors of K + s·M (s > 0: symmetric positive definite).
+
+    A symmetric column order with diagonal pivots keeps the factors about
+    half the size of the default's (COLAMD, partial pivoting) on plate
+    meshes, so each of the eigen-solution's hundred-odd solves costs a
+    quarter as much; no pivoting is needed on a positive definite matrix."""
+    return spla.splu((K + s * M).tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                     options={"SymmetricMode": True})
+
+
+def uses_dense(n, n_modes):
+    return n <= DENSE_LIMIT and n_modes is None
+
+
+def eigen(K, M, n_modes=None, f_cut_hz=None, shift=None, k_hint=None, lu=None):
     """Lowest modes of (K, M): all of them densely for small models, else by
     shift-invert eigsh up to ``f_cut_hz`` (or the ``n_modes`` lowest).
+    ``lu``: factors of K + |shift|·M (shifted_lu) when the caller has them.
     Returns (λ, Φ, complete)."""
     n = K.shape[0]
-    if n <= DENSE_LIMIT and n_modes is None:
+    if uses_dense(n, n_modes):
         lam, phi = la.eigh(K.toarray(), M.toarray())
         # rigid-body eigenvalues come out as ±ε·λ_max; their error, not the
         # model, would then limit H_A at low frequency: they are zero
@@ -73,9 +89,12 @@ def eigen(K, M, n_modes=None, f_cut_hz=None, shift=None, k_hint=None):
     sigma = -abs(shift) if shift else -1.0
     k = n_modes or k_hint or 40
     Kc, Mc = K.tocsc(), M.tocsc()
+    # one factorisation for every retry with more modes (and for the caller's residual)
+    lu = lu or shifted_lu(Kc, Mc, -sigma)
+    OPinv = spla.LinearOperator(Kc.shape, matvec=lu.solve, dtype=float)
     while True:
         k = min(k, n - 2)
-        lam, phi = spla.eigsh(Kc, k=k, M=Mc, sigma=sigma, which="LM")
+        lam, phi = spla.eigsh(Kc, k=k, M=Mc, sigma=sigma, which="LM", OPinv=OPinv)
         order = np.argsort(lam)
         lam, phi = lam[order], phi[:, order]
         lam[np.abs(lam) < 1e-10 * abs(lam[-1])] = 0.0
@@ -103,8 +122,11 @@ class ModalFRF:
 
     def prepare(self, K, M, params, eta, cols, omega_max):
         t0 = time.perf_counter()
-        lam, phi, complete = eigen(K, M, self.n_modes, self.f_cut_hz, shift=0.01 * omega_max ** 2,
-                                   k_hint=getattr(self, "_k", None))
+        sigma = 0.01 * omega_max ** 2
+        # the eigen-solution's shift-invert and the residual flexibility share this factorisation
+        lu = None if uses_dense(K.shape[0], self.n_modes) else shifted_lu(K, M, sigma)
+        lam, phi, complete = eigen(K, M, self.n_modes, self.f_cut_hz, shift=sigma,
+                                   k_hint=getattr(self, "_k", None), lu=lu)
         self._k = int(lam.size * 1.1) + 2
         self.lam, self.complete = lam, complete
         self.f_top_hz = natural_frequencies(lam[-1:])[0]
@@ -115,8 +137,8 @@ class ModalFRF:
             # left-out modes: Σ φφᵀ/(λ − ω²) ≈ R1 + (ω² + σ) R2 with
             # R1 = Σ φφᵀ/(λ + σ), R2 = Σ φφᵀ/(λ + σ)², both from the one
             # factorisation of K + σM (second-order residual flexibility)
-            sigma = self.sigma = 0.01 * omega_max ** 2
-            lu = spla.splu((K + sigma * M).tocsc())
+            self.sigma = sigma
+            assert lu is not None      # not complete: the sparse path, which factorised K + σM
             S = np.zeros((K.shape[0], cols.size))
             S[cols, np.arange(cols.size)] = 1.0
             X1 = lu.solve(S)
