@@ -181,3 +181,30 @@ def test_export_errors(tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and words in err, err
     assert sorted(x.name for x in tmp_path.iterdir()) == ["run.h5"]
+
+
+def test_info_lists_the_frf_points_of_an_impact_run(tmp_path, capsys):
+    """The FRF points an impact run wrote (written here by the impact kind's own
+    writer) appear in `rigctl info` and its JSON; a run without them has no key."""
+    from rigctl.procedures.impact import write_frfs
+
+    p = tmp_path / "run.h5"
+    make_run(p)
+    assert "frf" not in cmd_info.describe(p)
+    fr = np.linspace(0.5, 1000.0, 2000)
+    h = 1.0 / (1.0 + 1j * fr)
+    point = dict(response_node=17, response_component=3, reference_node=9,
+                 reference_component=3, averages=3, rejected=1, quantity="mobility",
+                 window="force", reasons=["double hit"], frequency_hz=fr, H1=h, H2=h,
+                 coherence=np.ones_like(fr))
+    assert write_frfs(p, "run001", {"p017": point, "p009": dict(point, response_node=9)}) == 2
+    d = cmd_info.describe(p)
+    assert d["frf"]["p017"] == {"response_node": 17, "response_component": 3,
+                                "reference_node": 9, "reference_component": 3,
+                                "quantity": "mobility", "averages": 3, "rejected": 1,
+                                "lines": 2000, "frequency_hz": [0.5, 1000.0]}
+    assert run_cmd(cmd_info, [p]) == 0
+    out = capsys.readouterr().out
+    assert "FRF points (2):" in out
+    assert ("p017  response node 17 component 3, reference node 9 component 3: mobility, "
+            "3 averages, 1 rejected, 2000 lines 0.5..1000 Hz") in out

@@ -169,6 +169,7 @@ def describe(path, run=None) -> dict:
                 "open": last < 0})
         reading.member = f"{where}/events"
         events = [dict(e, time_s=_num(e["time_s"])) for e in event_rows(g, path, where)]
+        frf = _frf_points(g, reading, where)
         reading.member = where
         meta = {}
         for key in ("start_time", "software_version", "operator", "host"):
@@ -188,9 +189,33 @@ def describe(path, run=None) -> dict:
          "duration_s": _num(n / rate),
          "channels": channels, "sample_counter": counter_info, "segments": segments,
          "events": events, "metadata": meta}
+    if frf:
+        d["frf"] = frf
     if state == "open-or-crashed":
         d["hint"] = recover_hint(path)
     return d
+
+
+def _frf_points(g, reading, where) -> dict:
+    """The FRF points of an impact test (``/runs/<run>/frf/<point>``, docs/runfile.md)."""
+    group = g.get("frf")
+    if group is None or not hasattr(group, "keys"):
+        return {}
+    out = {}
+    for name in group.keys():
+        reading.member = f"{where}/frf/{name}"
+        p = group[name]
+        if not hasattr(p, "keys"):
+            continue
+        info: dict = {k: _jsonish(p.attrs[k]) for k in (
+            "response_node", "response_component", "reference_node", "reference_component",
+            "quantity", "averages", "rejected") if k in p.attrs}
+        fr = p.get("frequency_hz")
+        info["lines"] = int(fr.shape[0]) if fr is not None else 0
+        if fr is not None and fr.shape[0]:
+            info["frequency_hz"] = [_num(float(fr[0])), _num(float(fr[-1]))]
+        out[name] = info
+    return out
 
 
 def recover_hint(path) -> str:
@@ -259,6 +284,19 @@ def format_summary(d: dict) -> str:
         lines.append(f"    {_fmt(e['time_s'], '9.3f')} s  sample {e['sample']:<9} {e['kind']:<10} {e['message']}")
     if len(ev) > MAX_ROWS:
         lines.append(f"    ... {len(ev) - MAX_ROWS} more (see --json)")
+    frf = d.get("frf") or {}
+    if frf:
+        lines.append(f"  FRF points ({len(frf)}):")
+        for name, p in list(frf.items())[:MAX_ROWS]:
+            band = p.get("frequency_hz")
+            lines.append(
+                f"    {name}  response node {p.get('response_node', '?')} component "
+                f"{p.get('response_component', '?')}, reference node {p.get('reference_node', '?')} "
+                f"component {p.get('reference_component', '?')}: {p.get('quantity', '?')}, "
+                f"{p.get('averages', '?')} averages, {p.get('rejected', 0)} rejected, "
+                f"{p['lines']} lines" + (f" {band[0]:g}..{band[1]:g} Hz" if band else ""))
+        if len(frf) > MAX_ROWS:
+            lines.append(f"    ... {len(frf) - MAX_ROWS} more (see --json)")
     return "\n".join(lines)
 
 
