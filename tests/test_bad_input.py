@@ -173,16 +173,22 @@ def test_int16_channel_is_read(tmp_path, capsys):
         assert "internal error" not in err and len(err.strip().splitlines()) <= 1
 
 
-def test_nyquist_forcing(tmp_path, capsys):
+def _nyquist_csv(tmp_path):
+    """A CSV recording forced at the Nyquist frequency (nothing to fit)."""
+    from identify.recording import Recording
     fs, n = 2000.0, 1200
     t = np.arange(n) / fs
     rng = np.random.default_rng(0)
-    from identify.recording import Recording
     rec = Recording("x", fs, {"force": np.cos(np.pi * fs * t + 0.3) + 0.01 * rng.standard_normal(n),
                               "displacement": 1e-3 * np.cos(np.pi * fs * t) + 1e-6 * rng.standard_normal(n)},
                     arm_length_m=0.1)
     path = tmp_path / "nyq.csv"
     write_csv(rec, path)
+    return path
+
+
+def test_nyquist_forcing(tmp_path, capsys):
+    path = _nyquist_csv(tmp_path)
     status, _, err = identify(["fit", path, "--bootstrap", "0"], capsys)
     assert_one_line(status, err, "nyq.csv")
     for argv in (["map", path, "--out", tmp_path / "m"], ["explain", path]):
@@ -405,15 +411,7 @@ def test_damaged_and_complex_mat_files(tmp_path, capsys):
 def test_no_runtime_warning_lines_before_the_message(tmp_path):
     """Forcing at the Nyquist frequency makes numpy warn deep in the
     analysis; a real process must still print only its one line."""
-    fs, n = 2000.0, 1200
-    t = np.arange(n) / fs
-    rng = np.random.default_rng(0)
-    from identify.recording import Recording
-    rec = Recording("x", fs, {"force": np.cos(np.pi * fs * t + 0.3) + 0.01 * rng.standard_normal(n),
-                              "displacement": 1e-3 * np.cos(np.pi * fs * t) + 1e-6 * rng.standard_normal(n)},
-                    arm_length_m=0.1)
-    path = tmp_path / "nyq.csv"
-    write_csv(rec, path)
+    path = _nyquist_csv(tmp_path)
     for argv, status in ((["fit", path, "--bootstrap", "0"], 2), (["explain", path], None)):
         p = subprocess.run([sys.executable, "-W", "always", "-m", "identify", *map(str, argv)],
                            capture_output=True, text=True, timeout=120)
