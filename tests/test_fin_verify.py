@@ -61,6 +61,13 @@ def test_verify_cli_writes_the_report(tmp_path):
     assert rep["hinge"]["K2"] == paper_hinge().K2
     assert rep["linear"]["fixed"]["K2"]["reduced_hz"][0] == pytest.approx(61.4, rel=0.03)
     assert all(rep["linear"]["fixed"][k]["mac_diagonal_ok"] for k in ("K1", "K2", "K3"))
+    # free–free: the paper's 1 mode of A misses A's bending; the converged reduction does not
+    conv = rep["linear"]["free_converged"]
+    assert all(conv[k]["mac_diagonal_ok"] for k in ("K1", "K2", "K3"))
+    assert all(max(abs(e) for e in conv[k]["reduction_error_percent"]) <= 1.0 for k in ("K1", "K2", "K3"))
+    assert conv["K1"]["modes"]["A"] > 1 and conv["K1"]["modes"]["B"] == 6
+    assert rep["linear"]["free"]["K1"]["modes"] == {"A": 1, "B": 6}
+    assert "free_converged" in p.stdout
     assert 0 < rep["sine40"]["nrmse"] < 0.2
     for f in rep["figures"]:
         assert (out / f).stat().st_size > 10_000
@@ -91,3 +98,21 @@ def test_verify_rejects_a_bad_model_file(tmp_path):
     p = _run("verify", "--out", str(tmp_path / "r"), "--hinge", str(f))
     assert p.returncode == 2 and "K2" in p.stderr
     assert not (tmp_path / "r").exists()
+
+
+def test_converged_free_reduction_matches_the_full_model():
+    from identify.fin.model import full_modes
+    from identify.fin.verify import converged_free
+    from identify.structure.mac import mac
+    hp = paper_hinge().replace(J=0.0)
+    m = converged_free(1, 6, hp)
+    # the smallest such reduction: one mode of A fewer is not within 1 %
+    worse = build_model(m.modes_a - 1, 6, fixed=False)
+    fr_w, ff_w = worse.frequencies_hz(hp.K1, 6), full_modes(worse, hp.K1, 6)[0]
+    assert np.max(np.abs(fr_w / ff_w - 1)) > 0.01
+    fr, V = m.frequencies_hz(hp.K1, 6, shapes=True)
+    ff, U, rows = full_modes(m, hp.K1, 6)
+    assert np.max(np.abs(fr / ff - 1)) <= 0.01
+    assert np.all(np.diag(mac(m.T[rows] @ V, U)) >= 0.9)
+    with pytest.raises(ValueError, match="not within"):
+        converged_free(1, 6, hp, max_modes_a=1)

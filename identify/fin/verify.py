@@ -25,11 +25,47 @@ PAPER_TABLE4 = {"K1": 154.8, "K2": 61.4, "K3": 146.4,
                 "measured": [[3.1, 145.0], [50.7, 70.1], [266.0, 91.4]]}
 
 
-def linear_cases(fixed: FinModel, free: FinModel, hinge: HingeParams, n_modes=6) -> dict:
+#: a reduction counts as converged when every compared frequency is this close to the full FE model's
+CONVERGED_PERCENT = 1.0
+
+
+def converged_free(modes_a: int, modes_b: int, hinge: HingeParams, n_modes=6, max_modes_a=12,
+                   tol_percent=CONVERGED_PERCENT) -> FinModel:
+    """The free–free fin with A modes added, from ``modes_a`` on, until the
+    first ``n_modes`` frequencies of every linear case are within
+    ``tol_percent`` of the unreduced FE model's.
+
+    The paper's 1 mode of A is enough with A clamped, but with A free its
+    own bending takes part in modes 3–5, which one fixed-interface mode of A
+    cannot represent (our fin: 15–23 % high, MAC 0.77–0.84)."""
+    from .model import build_model
+    for ma in range(modes_a, max_modes_a + 1):
+        m = build_model(ma, modes_b, fixed=False)
+        worst = max(_worst_error(m, getattr(hinge, k), n_modes) for k in ("K1", "K2", "K3"))
+        if worst <= tol_percent:
+            return m
+    raise ValueError(f"free–free reduction not within {tol_percent:g} % of the full FE model "
+                     f"with up to {max_modes_a} modes of A (worst {worst:.2f} %)")
+
+
+def _worst_error(m: FinModel, k: float, n: int) -> float:
+    fr = m.frequencies_hz(k, n)
+    ff, _, _ = full_modes(m, k, n)
+    return float(np.max(np.abs(100 * (fr / ff - 1))))
+
+
+def linear_cases(fixed: FinModel, free: FinModel, hinge: HingeParams, n_modes=6,
+                 free_converged: FinModel | None = None) -> dict:
     """Frequencies of the linear cases beside the paper's, with the MAC of
-    the reduced model against the full FE model for every case."""
+    the reduced model against the full FE model for every case.
+
+    ``free_converged`` (see `converged_free`) adds a case ``free_converged``:
+    the same free–free tables from a reduction that represents A's bending."""
     out: dict[str, dict] = {"fixed": {}, "free": {}}
-    cases: tuple[tuple[str, FinModel, dict | None], ...] = (("fixed", fixed, None), ("free", free, PAPER_TABLE3))
+    cases: list[tuple[str, FinModel, dict | None]] = [("fixed", fixed, None), ("free", free, PAPER_TABLE3)]
+    if free_converged is not None:
+        out["free_converged"] = {}
+        cases.append(("free_converged", free_converged, PAPER_TABLE3))
     for tag, model, paper in cases:
         for k in ("K1", "K2", "K3"):
             kh = getattr(hinge, k)
@@ -41,6 +77,8 @@ def linear_cases(fixed: FinModel, free: FinModel, hinge: HingeParams, n_modes=6)
                  "reduction_error_percent": (100 * (fr / ff - 1)).tolist(), "mac": M.tolist(),
                  "mac_diagonal_ok": bool(np.all(np.diag(M) >= 0.9)),
                  "mac_offdiagonal_max": float((M - np.diag(np.diag(M))).max()),
+                 # w-only shapes are not orthogonal: the full model's own AutoMAC bounds the off-diagonal
+                 "automac_offdiagonal_max": float((mac(U, U) - np.eye(U.shape[1])).max()),
                  "modes_failing_diagonal": [int(i) + 1 for i in np.flatnonzero(np.diag(M) < 0.9)]}
             if tag == "fixed":
                 d["paper_hz"] = PAPER_TABLE4[k]
@@ -51,6 +89,7 @@ def linear_cases(fixed: FinModel, free: FinModel, hinge: HingeParams, n_modes=6)
                 d["error_vs_paper_percent"] = (100 * (fr[:6] / np.array(paper[k]) - 1)).tolist()
                 d["measured_hz"] = paper["measured"]
             d["n_compared"] = nm
+            d["modes"] = {"A": model.modes_a, "B": model.modes_b}
             out[tag][k] = d
     return out
 

@@ -99,7 +99,8 @@ def run(args) -> int:
         lin = None
         if "linear" in only or "random" in only:
             free = build_model(args.modes_a, args.modes_b, fixed=False)
-            lin = V.linear_cases(fixed, free, hinge)
+            conv = V.converged_free(args.modes_a, args.modes_b, hinge)
+            lin = V.linear_cases(fixed, free, hinge, free_converged=conv)
             if "linear" in only:
                 rep["linear"] = lin
                 P.mac_grid(lin, tmp / "mac.png")
@@ -168,21 +169,27 @@ def _tables(lin):
         d = lin["fixed"][k]
         L.append(f"  {k}    | {d['reduced_hz'][0]:14.1f} | {d['full_hz'][0]:14.1f} | {PAPER_TABLE4[k]:5.1f} | "
                  f"{d['error_vs_paper_percent']:+6.1f} %")
-    L += ["", "Table 3 analogue: free–free frequencies (Hz), reduced model; paper in brackets; measured last",
-          "  mode |        K1         |        K2         |        K3         | measured"]
-    for i in range(6):
-        row = f"  {i + 1:4d} |"
-        for k in ("K1", "K2", "K3"):
-            d = lin["free"][k]
-            row += f" {d['reduced_hz'][i]:7.1f} [{PAPER_TABLE3[k][i]:7.1f}] |"
-        m = PAPER_TABLE3["measured"][i]
-        L.append(row + (f" {m:7.1f}" if m else "     —"))
+    for tag in [t for t in ("free", "free_converged") if t in lin]:
+        m = lin[tag]["K1"]["modes"]
+        what = "the paper's reduction" if tag == "free" else "converged reduction (A modes added until within 1 % of the full FE model)"
+        L += ["", f"Table 3 analogue: free–free frequencies (Hz), {m['A']} + {m['B']} modes, {what}; "
+                  "paper in brackets; measured last",
+              "  mode |        K1         |        K2         |        K3         | measured"]
+        for i in range(6):
+            row = f"  {i + 1:4d} |"
+            for k in ("K1", "K2", "K3"):
+                d = lin[tag][k]
+                row += f" {d['reduced_hz'][i]:7.1f} [{PAPER_TABLE3[k][i]:7.1f}] |"
+            meas = PAPER_TABLE3["measured"][i]
+            L.append(row + (f" {meas:7.1f}" if meas else "     —"))
     L += ["", "MAC reduced vs full FE (w DOF): diagonal ≥ 0.9 / off-diagonal ≤ 0.1"]
-    for tag in ("fixed", "free"):
+    for tag in [t for t in ("fixed", "free", "free_converged") if t in lin]:
         for k in ("K1", "K2", "K3"):
             d = lin[tag][k]
             fail = d["modes_failing_diagonal"]
-            L.append(f"  {tag:5s} {k}: diagonal {'ok' if not fail else 'fails at modes ' + str(fail)}, "
-                     f"largest off-diagonal {d['mac_offdiagonal_max']:.2f}; reduction error "
+            L.append(f"  {tag:14s} ({d['modes']['A']} + {d['modes']['B']}) {k}: "
+                     f"diagonal {'ok' if not fail else 'fails at modes ' + str(fail)}, "
+                     f"largest off-diagonal {d['mac_offdiagonal_max']:.2f} (full FE AutoMAC "
+                     f"{d['automac_offdiagonal_max']:.2f}); reduction error "
                      f"{max(abs(e) for e in d['reduction_error_percent']):.2f} % max over 6 modes")
     return L

@@ -18,8 +18,9 @@ def _plt():
 
 def mac_grid(linear: dict, path: Path):
     plt = _plt()
-    fig, axes = plt.subplots(2, 3, figsize=(12, 7.6), layout="constrained")
-    for row, tag in enumerate(("fixed", "free")):
+    tags = [t for t in ("fixed", "free", "free_converged") if t in linear]
+    fig, axes = plt.subplots(len(tags), 3, figsize=(12, 3.8 * len(tags)), layout="constrained", squeeze=False)
+    for row, tag in enumerate(tags):
         for col, k in enumerate(("K1", "K2", "K3")):
             M = np.array(linear[tag][k]["mac"])
             ax = axes[row, col]
@@ -35,9 +36,10 @@ def mac_grid(linear: dict, path: Path):
             ax.set_yticks(range(n), [str(i + 1) for i in range(n)])
             ax.set_xlabel("full FE mode")
             ax.set_ylabel("reduced-model mode")
-            ax.set_title(f"{tag}, hinge {k}")
+            m = linear[tag][k].get("modes", {"A": 1, "B": 6})
+            ax.set_title(f"{tag.replace('_', ' ')} ({m['A']} + {m['B']} modes), hinge {k}")
     fig.colorbar(im, ax=axes, shrink=0.6, label="MAC (w DOF)")
-    fig.suptitle("MAC, reduced model (1 + 6 modes) vs full FE model; red: diagonal < 0.9 or off-diagonal > 0.1")
+    fig.suptitle("MAC, reduced model (modes of A + B) vs full FE model; red: diagonal < 0.9 or off-diagonal > 0.1")
     save_figure(fig, path, dpi=110, make_parents=False)
 
 
