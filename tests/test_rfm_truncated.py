@@ -19,11 +19,21 @@ def test_shift_invert_with_the_shared_factors_gives_the_dense_eigenvalues():
     _, K, M = _plate()
     s = (2 * np.pi * 50.0) ** 2
     lam, phi, complete = eigen(K, M, n_modes=12, shift=s, lu=shifted_lu(K, M, s))
-    ref = la.eigh(K.toarray(), M.toarray(), eigvals_only=True)[:12]
+    Kd, Md = K.toarray(), M.toarray()
+    w, V = la.eigh(Kd, Md)
+    # the dense solver is accurate to eps·λ_max absolute (λ_max ~ 6e13 here: ~3e-8 relative at the
+    # first elastic mode), which CPUs' kernels spend differently; the Rayleigh quotients of its
+    # vectors are second-order accurate, so they are the reference at 1e-9
+    V = V[:, :12]
+    ref = np.einsum("ij,ij->j", V, Kd @ V) / np.einsum("ij,ij->j", V, Md @ V)
+    ref[w[:12] <= 1e-6 * w[11]] = w[:12][w[:12] <= 1e-6 * w[11]]
     assert not complete and lam.shape == (12,) and phi.shape == (K.shape[0], 12)
     elastic = ref > 1e-6 * ref[-1]
     assert np.all(lam[~elastic] == 0.0)          # rigid-body modes set to exactly zero
     assert np.allclose(lam[elastic], ref[elastic], rtol=1e-9, atol=0)
+    e = np.flatnonzero(elastic)
+    R = K @ phi[:, e] - (M @ phi[:, e]) * lam[e]
+    assert np.all(np.linalg.norm(R, axis=0) <= 1e-9 * lam[e] * np.linalg.norm(M @ phi[:, e], axis=0))
     # M-orthonormal modes, as the modal sum assumes
     assert np.allclose(phi.T @ (M @ phi), np.eye(12), atol=1e-9)
 

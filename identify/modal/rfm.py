@@ -33,6 +33,7 @@ import numpy as np
 import scipy.linalg as la
 import scipy.sparse.linalg as spla
 
+from ..structure.dense_eigen import scaled_eigh
 from ..structure.errors import ModelError
 from .regularise import solve_regularised
 
@@ -81,7 +82,7 @@ def eigen(K, M, n_modes=None, f_cut_hz=None, shift=None, k_hint=None, lu=None):
     Returns (λ, Φ, complete)."""
     n = K.shape[0]
     if uses_dense(n, n_modes):
-        lam, phi = la.eigh(K.toarray(), M.toarray())
+        lam, phi = scaled_eigh(K, M)
         # rigid-body eigenvalues come out as ±ε·λ_max; their error, not the
         # model, would then limit H_A at low frequency: they are zero
         lam[np.abs(lam) < 1e-12 * np.abs(lam).max()] = 0.0

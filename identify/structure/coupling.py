@@ -21,6 +21,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .craig_bampton import CBReduced, reduce
+from .dense_eigen import scaled_eigh
 from .errors import ModelError
 from .model import ROTATIONS, TRANSLATIONS, Substructure, check_matrices
 
@@ -221,9 +222,7 @@ def solve(c: Coupled) -> Coupled:
     """Coupled frequencies and mode shapes (dense, reduced size)."""
     # unit mass diagonal first: translations (m) and rotations (rad) differ
     # by orders of magnitude, and a stiff spring would otherwise cost digits
-    d = 1.0 / np.sqrt(np.where(np.diag(c.Mc) > 0, np.diag(c.Mc), 1.0))
-    w2, Q = la.eigh(d[:, None] * c.Kc * d[None, :], d[:, None] * c.Mc * d[None, :])
-    Q = d[:, None] * Q
+    w2, Q = scaled_eigh(c.Kc, c.Mc)
     scale = max(la.eigh(r.Kr, r.Mr, eigvals_only=True).max() for r in c.reduced.values())
     c.n_rigid = count_rigid(w2, scale)
     if c.n_rigid and not c.assembly.free:
@@ -299,7 +298,7 @@ def solve_full(asm: Assembly, k: int, shift: float):
     K, M, g, offsets = full_model(asm)
     n = K.shape[0]
     if n <= 400:
-        w2, V = la.eigh(K.toarray(), M.toarray())
+        w2, V = scaled_eigh(K, M)
         w2, V = w2[:k], V[:, :k]
     else:
         w2, V = spla.eigsh(K, k=min(k, n - 2), M=M, sigma=shift, which="LM")

@@ -16,6 +16,7 @@ import scipy.linalg as la
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from .dense_eigen import scaled_eigh
 from .errors import ModelError
 from .model import Substructure, check_matrices
 
@@ -184,7 +185,7 @@ def _fixed_interface_modes(KRR, MRR, lu, modes, cutoff_hz, name):
     if modes is not None and modes > n:
         raise ModelError(name, f"modes = {modes} but the substructure has only {n} interior DOF")
     if n <= DENSE_LIMIT:
-        w2, V = la.eigh(KRR.toarray(), MRR.toarray())
+        w2, V = scaled_eigh(KRR, MRR)
     else:
         OPinv = spla.LinearOperator((n, n), matvec=lu.solve, dtype=float)
         if modes is not None:
