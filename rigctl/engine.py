@@ -485,11 +485,15 @@ class Engine:
 
     def _run(self, meta: dict) -> int:
         rig, plan = self.rig, self.plan
+        # a kind whose results are written while it streams (impact: FRFs per
+        # point) creates their datasets before the file switches to SWMR
+        prepare = getattr(plan, "prepare_run_group", None)
         self._writer = RunWriter(self.out_path, self.channel_specs(), sample_rate_hz=self.fs,
                                 plan=plan.to_dict(), instruments=meta.get("instruments"),
                                 sensors=meta.get("sensors"), arm_length_m=plan.arm_length_m,
                                 mode=self._mode, first_sample=None,
-                                on_error=self._stream_error)
+                                on_error=self._stream_error,
+                                prepare=None if prepare is None else lambda g: prepare(g, self.fs))
         self.writer.start()
         # during the run every command to these gets the monitor's reply
         # timeout: a hung instrument is a fault after POLL_TIMEOUT_S, whoever asked

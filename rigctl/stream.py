@@ -8,8 +8,13 @@ same queue, so what is recorded keeps the order it happened in.
 How the file survives a crash
 -----------------------------
 * Every dataset and attribute is created up front
-  (:func:`identify.runfile.create_run_group`), then the file switches to
-  SWMR mode (``libver="latest"``) and is only appended to and flushed.
+  (:func:`identify.runfile.create_run_group`, plus what the plan kind's
+  ``prepare`` hook adds, e.g. an impact test's FRF points), then the file
+  switches to SWMR mode (``libver="latest"``) and is only appended to,
+  written into and flushed.
+* Results made during the run (a point's FRFs) go through the same queue
+  (:meth:`RunWriter.write_result`) into the datasets ``prepare`` made, and
+  are flushed and fsync-ed at once.
 * The chunk is the flush unit: samples are buffered in memory and written
   to HDF5 a whole chunk at a time, then flushed (a compressed chunk flushed
   half full would be rewritten on the next flush).  ``chunk_rows`` defaults
@@ -256,7 +261,7 @@ class StreamSummary:
     first_counter: int | None = None
 
 
-_BLOCK, _SEG_BEGIN, _SEG_END, _EVENT, _STOP = range(5)
+_BLOCK, _SEG_BEGIN, _SEG_END, _EVENT, _STOP, _RESULT = range(6)
 
 
 class RunWriter:
@@ -288,6 +293,10 @@ class RunWriter:
     fail_after_bytes : fault switch for tests (default
         ``RIGCTL_FAULT_WRITE_LIMIT_BYTES``): writes fail with ENOSPC once this
         many sample bytes were written.
+    prepare : called with the new run's h5py group before the file switches
+        to SWMR: the only moment a plan kind can create the datasets its
+        results go into (e.g. an impact test's FRF points), which
+        :meth:`write_result` then fills while the run streams.
     """
 
     def __init__(self, path, channel_specs, *, sample_rate_hz, run="run001", plan=None,
@@ -295,7 +304,7 @@ class RunWriter:
                  start_time=None, mode="w-", first_sample=0, chunk_rows=None,
                  queue_blocks=256, put_timeout_s=1.0, flush_interval_s=FLUSH_INTERVAL_S,
                  fsync_interval_s=1.0, finish_timeout_s=2.0, on_error=None,
-                 reserve_bytes=None, fail_after_bytes=None):
+                 reserve_bytes=None, fail_after_bytes=None, prepare=None):
         if mode not in ("w-", "w", "a"):
             raise ValueError(f"mode {mode!r}: expected 'w-', 'w' or 'a'")
         specs = list(channel_specs)
@@ -321,6 +330,8 @@ class RunWriter:
                           host=socket.gethostname() if host is None else host,
                           arm_length_m=arm_length_m, start_time=start_time or utc_now_iso())
         self._mode = mode
+        self._prepare = prepare
+        self._n_results = 0
         self._queue: queue.Queue = queue.Queue(maxsize=int(queue_blocks))
         self.put_timeout_s = float(put_timeout_s)
         self.flush_interval_s = float(flush_interval_s)
@@ -461,6 +472,8 @@ class RunWriter:
             self._counter_ds = self._group["sample_counter"]
             self._segments_ds = self._group["segments"]
             self._events_ds = self._group["events"]
+            if self._prepare is not None:
+                self._prepare(self._group)
             f.swmr_mode = True
             self._t0_wall = time.time()
             self._last_flush = self._last_fsync = time.monotonic()
@@ -562,6 +575,22 @@ class RunWriter:
         self._check_open()
         t = time.time() if time_s is None or not math.isfinite(time_s) else float(time_s)
         self._control((_EVENT, str(kind), str(message), sample, t))
+
+    def write_result(self, write, what: str) -> None:
+        """Queue ``write(run_group)``: the writer thread (the only one that
+        touches the file) calls it in order with the samples and events, then
+        flushes and fsyncs, so a SWMR reader sees the result at once and a
+        crash after that keeps it.  ``write`` may only write into datasets
+        that ``prepare`` created (SWMR cannot create any); it is told
+        ``what`` (e.g. ``"FRF of p017"``) for the error line if it fails.
+        Check the values before queuing: a TypeError/ValueError/KeyError
+        from ``write`` is recorded as an error of the run, anything else (an
+        I/O error) stops the writer as a failed sample write does."""
+        self._check_open()
+        try:
+            self._queue.put((_RESULT, write, str(what)), timeout=max(self.put_timeout_s, 5.0))
+        except queue.Full:
+            raise Overflow(f"{self.path}: the writer is stuck; {what} could not be queued") from None
 
     def close(self, complete: bool = True, *, raise_on_error: bool = True,
               timeout_s: float | None = None) -> StreamSummary | None:
@@ -730,6 +759,8 @@ class RunWriter:
         kind = item[0]
         if kind == _BLOCK:
             self._handle_block(item[1])
+        elif kind == _RESULT:
+            self._handle_result(item[1], item[2])
         elif self._first_counter is None and self._expected is None:
             self._deferred.append(item)   # no counter -> row mapping before the first block
         else:
@@ -760,6 +791,17 @@ class RunWriter:
             _, ekind, message, sample, t_wall = item
             row = self._next_row() if sample is None else self._row_of(sample)
             self._append_event(t_wall, row, ekind, message)
+
+    def _handle_result(self, write, what):
+        if self._disk_full is not None:
+            self._error(f"{what} not written: {self._disk_full}")
+            return
+        try:
+            write(self._group)
+        except (TypeError, ValueError, KeyError) as exc:
+            self._error(f"{what} not written ({type(exc).__name__}: {exc})")
+        self._n_results += 1
+        self._flush(force_fsync=True)
 
     def _append_event(self, t_wall, row, kind, message):
         append_rows(self._events_ds, [event_row(t_wall - self._t0_wall, row, kind, message)])
