@@ -54,7 +54,7 @@ def test_run_impact_on_the_simulated_plate_then_update_recovers_the_true_factors
         assert len(frf) == 21
         g = frf["p017"]
         assert dict(g.attrs)["response_node"] == 17 and g.attrs["reference_node"] == 9
-        assert g.attrs["quantity"] == "mobility" and g.attrs["averages"] == 2
+        assert g.attrs["quantity"] == "mobility" and g["averages"][()] == 2 and g["done"][()] == 1
         assert g["H1"].dtype == np.complex128 and g["H1"].shape == g["frequency_hz"].shape
         coh = g["coherence"][()]
         fr = g["frequency_hz"][()]
@@ -90,8 +90,9 @@ def test_double_hits_and_overloads_are_rejected_with_the_reason_and_hit_again(tm
     assert re.search(r"p009 hit 3: rejected: force overload: peak 21\d\.?\d* N >= 211\.\d N", out)
     with h5py.File(run, "r") as f:
         g = f["runs"][list(f["runs"])[0]]["frf"]["p009"]
-        assert g.attrs["averages"] == 2 and g.attrs["rejected"] == 2
-        assert "double hit" in g.attrs["rejections"] and "force overload" in g.attrs["rejections"]
+        assert g["averages"][()] == 2 and g["rejected"][()] == 2
+        reasons = g["rejections"][()].decode()
+        assert "double hit" in reasons and "force overload" in reasons
 
 
 @pytest.mark.parametrize("keys, message", [

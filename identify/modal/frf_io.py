@@ -172,11 +172,15 @@ def read_csv(path) -> list[FRF]:
 
 
 def read_runfile(path, run=None) -> list[FRF]:
-    """Impact results of a run file: /runs/<name>/frf/<point> (docs/runfile.md)."""
+    """Impact results of a run file: /runs/<name>/frf/<point> (docs/runfile.md),
+    the points measured so far (a run still being written, or left by a crash,
+    is read as SWMR; its points not done are skipped)."""
     import h5py
+
+    from .frf_points import FrfLayoutError, read_frf_points
     path = Path(path)
     try:
-        h = h5py.File(path, "r")
+        h = h5py.File(path, "r", swmr=True)
     except FileNotFoundError:
         raise ModelError(path, "file not found") from None
     except OSError as e:
@@ -192,19 +196,18 @@ def read_runfile(path, run=None) -> list[FRF]:
                              (f" named {run!r}" if run else ""))
         if len(names) > 1:
             raise ModelError(path, f"runs {', '.join(names)} all hold FRFs; name one with --run")
-        for point, g in runs[names[0]]["frf"].items():
-            where = f"/runs/{names[0]}/frf/{point}"
-            try:
-                f = g["frequency_hz"][()]
-                H = g["H1"][()]
-                a = g.attrs
-                resp = (int(a["response_node"]), int(a["response_component"]))
-                ref = (int(a["reference_node"]), int(a["reference_component"]))
-                q = str(a.get("quantity", "mobility"))
-            except KeyError as e:
-                raise ModelError(path, f"{where}: missing {e}") from None
-            coh = g["coherence"][()] if "coherence" in g else None
-            out.append(FRF(str(path), resp, ref, f, to_receptance(H, f, q, f"{path}:{where}"), q, coh))
+        where = f"/runs/{names[0]}/frf"
+        try:
+            points = read_frf_points(runs[names[0]]["frf"], where)
+        except FrfLayoutError as e:
+            raise ModelError(path, str(e)) from None
+        if not points:
+            raise ModelError(path, f"{where}: no measured point (every point has done = 0: "
+                                   "the run stopped before its first FRF)")
+        for p in points:
+            out.append(FRF(str(path), p.response, p.reference, p.frequency_hz,
+                           to_receptance(p.H1, p.frequency_hz, p.quantity,
+                                         f"{path}:{where}/{p.name}"), p.quantity, p.coherence))
     return out
 
 

@@ -169,7 +169,7 @@ def describe(path, run=None) -> dict:
                 "open": last < 0})
         reading.member = f"{where}/events"
         events = [dict(e, time_s=_num(e["time_s"])) for e in event_rows(g, path, where)]
-        frf = _frf_points(g, reading, where)
+        frf, frf_pending = _frf_points(g, reading, where)
         reading.member = where
         meta = {}
         for key in ("start_time", "software_version", "operator", "host"):
@@ -189,33 +189,42 @@ def describe(path, run=None) -> dict:
          "duration_s": _num(n / rate),
          "channels": channels, "sample_counter": counter_info, "segments": segments,
          "events": events, "metadata": meta}
-    if frf:
+    if frf or frf_pending:
         d["frf"] = frf
+    if frf_pending:
+        d["frf_not_measured"] = frf_pending
     if state == "open-or-crashed":
         d["hint"] = recover_hint(path)
     return d
 
 
-def _frf_points(g, reading, where) -> dict:
-    """The FRF points of an impact test (``/runs/<run>/frf/<point>``, docs/runfile.md)."""
+def _frf_points(g, reading, where) -> tuple[dict, list[str]]:
+    """The FRF points of an impact test (``/runs/<run>/frf/<point>``,
+    docs/runfile.md): (measured points, names of planned points not measured
+    (yet): a run streams its points, so one still running or stopped early
+    has some)."""
+    from identify.modal.frf_points import FrfLayoutError, read_frf_points
+
     group = g.get("frf")
     if group is None or not hasattr(group, "keys"):
-        return {}
+        return {}, []
+    reading.member = f"{where}/frf"
+    try:
+        points = read_frf_points(group, f"{where}/frf", include_undone=True)
+    except FrfLayoutError as exc:
+        raise RecordingError(reading.path, str(exc)) from None
     out = {}
-    for name in group.keys():
-        reading.member = f"{where}/frf/{name}"
-        p = group[name]
-        if not hasattr(p, "keys"):
+    for p in points:
+        if not p.done:
             continue
-        info: dict = {k: _jsonish(p.attrs[k]) for k in (
-            "response_node", "response_component", "reference_node", "reference_component",
-            "quantity", "averages", "rejected") if k in p.attrs}
-        fr = p.get("frequency_hz")
-        info["lines"] = int(fr.shape[0]) if fr is not None else 0
-        if fr is not None and fr.shape[0]:
-            info["frequency_hz"] = [_num(float(fr[0])), _num(float(fr[-1]))]
-        out[name] = info
-    return out
+        info: dict = {"response_node": p.response[0], "response_component": p.response[1],
+                      "reference_node": p.reference[0], "reference_component": p.reference[1],
+                      "quantity": p.quantity, "averages": p.averages, "rejected": p.rejected,
+                      "lines": int(p.frequency_hz.shape[0])}
+        if p.frequency_hz.shape[0]:
+            info["frequency_hz"] = [_num(float(p.frequency_hz[0])), _num(float(p.frequency_hz[-1]))]
+        out[p.name] = info
+    return out, [p.name for p in points if not p.done]
 
 
 def recover_hint(path) -> str:
@@ -285,8 +294,14 @@ def format_summary(d: dict) -> str:
     if len(ev) > MAX_ROWS:
         lines.append(f"    ... {len(ev) - MAX_ROWS} more (see --json)")
     frf = d.get("frf") or {}
-    if frf:
+    pending = d.get("frf_not_measured") or []
+    if pending:
+        shown = " ".join(pending[:MAX_ROWS]) + (" ..." if len(pending) > MAX_ROWS else "")
+        lines.append(f"  FRF points ({len(frf)} of {len(frf) + len(pending)} measured; not "
+                     f"measured: {shown}):")
+    elif frf:
         lines.append(f"  FRF points ({len(frf)}):")
+    if frf:
         for name, p in list(frf.items())[:MAX_ROWS]:
             band = p.get("frequency_hz")
             lines.append(

@@ -16,6 +16,10 @@ A run killed while streaming leaves an SWMR file whose superblock still says
   dropped, a ``recovered`` event is added, and the run gets
   ``complete = False``, ``n_samples``, ``last_flush_time`` (the file's last
   modification, ISO 8601 UTC), ``recovered_time`` and ``recovered_by``;
+* an impact run's FRF points (streamed layout, docs/runfile.md) are kept as
+  they are: a point with ``done = 1`` was flushed whole before its flag; a
+  point without it was not measured, and any numbers a kill left half
+  written in it are reset to NaN, so it reads as not measured everywhere;
 * the copy is written under a temporary name next to the file, read back
   with a plain open and compared with what was copied (a digest of every
   dataset), and only then renamed over the original (``os.replace``, atomic).
@@ -199,12 +203,13 @@ def _recover_into(src, dst, mtime, copier):
             return None
 
         g = copier.group(run, druns, name, rows_for, keep_for)
+        frf_note = _mark_unmeasured(g, copier)
         fs = float(run.attrs.get("sample_rate_hz", np.nan))
         seconds = m / fs if fs > 0 else float("nan")
         t0 = _start_epoch(run)
         ev = g.get("events")
         if isinstance(ev, h5py.Dataset) and ev.dtype == EVENT_DTYPE:
-            msg = (f"rigctl recover: no end mark (crash); {m} samples kept, "
+            msg = (f"rigctl recover: no end mark (crash); {m} samples kept{frf_note}, "
                    f"file last written {_iso(mtime)}")
             append_rows(ev, [event_row(mtime - t0 if t0 is not None else np.nan, m,
                                        "recovered", msg)])
@@ -214,8 +219,33 @@ def _recover_into(src, dst, mtime, copier):
         g.attrs["last_flush_time"] = _iso(mtime)
         g.attrs["recovered_time"] = _iso(time.time())
         g.attrs["recovered_by"] = software_version()
-        notes.append((name, m, seconds))
+        notes.append((name, m, seconds, frf_note))
     return notes
+
+
+def _mark_unmeasured(run, copier) -> str:
+    """Reset the numbers of the FRF points not done to NaN in the copy
+    ``run``; returns ``", FRFs of k of n points kept"`` ("" without points)."""
+    from identify.modal.frf_points import LAYOUT
+
+    frf = run.get("frf")
+    if frf is None or not hasattr(frf, "keys") or frf.attrs.get("layout") != LAYOUT:
+        return ""
+    done = total = 0
+    for name in frf:
+        h = frf[name]
+        if not hasattr(h, "keys") or "done" not in h:
+            continue
+        total += 1
+        if int(h["done"][()]) == 1:
+            done += 1
+            continue
+        for key in ("H1", "H2", "coherence"):
+            ds = h.get(key)
+            if ds is not None and ds.shape and not np.all(np.isnan(ds[()])):
+                ds[...] = np.full(ds.shape, np.nan, dtype=ds.dtype)
+                copier.digests.pop(ds.name, None)   # changed after the copy
+    return f", FRFs of {done} of {total} points kept" if total else ""
 
 
 def _verify(path, copier):
@@ -338,7 +368,7 @@ def recover(path) -> str:
         lock.release()
     if not notes:
         return f"{path}: rewritten as a normal HDF5 file (every run had its end mark)"
-    parts = [f"run {n}: {m} samples ({s:.2f} s) kept" for n, m, s in notes]
+    parts = [f"run {n}: {m} samples ({s:.2f} s) kept{frf}" for n, m, s, frf in notes]
     return (f"recovered {path}: " + "; ".join(parts) + f"; marked incomplete, last flush "
             f"{_iso(mtime)}")
 

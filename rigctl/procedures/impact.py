@@ -8,16 +8,21 @@ operator then moves them and hits.  Hits are found on the force channel (trigger
 with pre-trigger), checked (overload, double hit: rejected with the reason,
 as an ``impact`` event and a status line) until ``averages`` are accepted;
 H1, H2 and the coherence (:mod:`identify.modal.impact`, pyFRF) are then
-computed and announced (``frf`` event).  The FRFs go into
-``/runs/<name>/frf/<point>`` (docs/runfile.md) as soon as the streaming
-writer has closed the file: HDF5's single-writer/multiple-reader mode, in
-which the samples are streamed, cannot create datasets.
+computed, written into ``/runs/<name>/frf/<point>`` (docs/runfile.md)
+and announced (``frf`` event).  The samples stream in HDF5's single-writer/
+multiple-reader mode, which cannot create datasets: so every planned
+point's datasets are created before the stream starts
+(:meth:`ImpactPlan.prepare_run_group`) and each finished point is written
+into them through the run writer's queue and flushed
+(:func:`identify.modal.frf_points.write_frf_point`): a reader sees a point
+as soon as it is done, and a crash keeps every finished point.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import partial
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -192,14 +197,34 @@ class ImpactPlan(PlanBase):
         cfg.sample_rate_hz = max(cfg.sample_rate_hz, self.sample_rate_hz)
         return start_modal_rig(cfg, fast=fast), modal_sensors(cfg)
 
+    def frequency_axis(self, fs: float) -> np.ndarray:
+        """The FRF lines every point gets (known before the first hit)."""
+        from identify.modal.frf_points import frequency_axis
+        return frequency_axis(fs, int(round(self.record_s * fs)), self.frf_max_hz)
+
+    def prepare_run_group(self, group, fs: float) -> None:
+        """Create every planned point's FRF datasets (the writer calls this
+        before the file switches to SWMR, docs/runfile.md)."""
+        from identify.modal.frf_points import FrfPointSpec, create_frf_points
+        window = window_text(self.settings(fs, math.inf))
+        points = [FrfPointSpec(name, resp, ref, self.quantity, window)
+                  for name, resp, ref in self.visits()]
+        create_frf_points(group, points, self.frequency_axis(fs), self.averages)
+
     def finish_run_file(self, path, engine) -> int:
-        """Write the FRFs the run measured; returns how many points."""
-        results = engine.memory.get("impact", {})
-        return write_frfs(path, engine.writer.run, results)
+        """The FRFs are in the file already (written per point): how many points."""
+        return len(engine.memory.get("impact", {}))
+
+
+def window_text(s: "ImpactSettings") -> str:
+    return f"force {s.window[0].split(':')[1]} of the record, response {s.window[1]}"
 
 
 def write_frfs(path, run: str, results: dict[str, dict[str, Any]]) -> int:
-    """``/runs/<run>/frf/<point>`` for every measured point (docs/runfile.md)."""
+    """``/runs/<run>/frf/<point>`` in the *closed* layout (docs/runfile.md) for a
+    set of results at once, into a closed run file that has no ``frf`` group
+    yet: for converters and tests of readers of files written before the
+    FRFs were streamed.  ``rigctl run`` streams them instead."""
     import h5py
     if not results:
         return 0
@@ -229,6 +254,7 @@ def _force_range_n(run: RunContext) -> float:
 
 @procedure("impact")
 def run_impact(run: RunContext, seg: PlannedSegment, n_segs: int) -> None:
+    from identify.modal.frf_points import check_frf_point, write_frf_point
     from identify.modal.impact import check_hit, estimate_frf, find_trigger
     plan: ImpactPlan = run.plan
     name, resp, ref = plan.visits()[seg.index]
@@ -261,6 +287,7 @@ def run_impact(run: RunContext, seg: PlannedSegment, n_segs: int) -> None:
     timeout = int(plan.hit_timeout_s * run.fs)
     forces: list[np.ndarray] = []
     resps: list[np.ndarray] = []
+    firsts: list[int] = []         # counter of each accepted record's first sample
     reasons: list[str] = []
     search, last_event = start + 1, start
     while len(forces) < plan.averages and len(reasons) <= plan.max_rejects:
@@ -288,6 +315,7 @@ def run_impact(run: RunContext, seg: PlannedSegment, n_segs: int) -> None:
         if chk.accepted:
             forces.append(f)
             resps.append(v)
+            firsts.append(a)
             run.status_line(seg.index, n_segs, f"{name} hit {hit}: accepted, peak "
                                                f"{chk.peak_n:.4g} N ({len(forces)}/{plan.averages})")
             continue
@@ -311,12 +339,19 @@ def run_impact(run: RunContext, seg: PlannedSegment, n_segs: int) -> None:
                        plan.quantity)
     band = est.frequency_hz <= plan.frf_max_hz
     coh = est.coherence[band]
-    run.memory.setdefault("impact", {})[name] = dict(
+    result = dict(
         response_node=resp[0], response_component=resp[1], reference_node=ref[0],
         reference_component=ref[1], quantity=plan.quantity, averages=est.averages,
-        rejected=len(reasons), reasons=reasons,
-        window=f"force {s.window[0].split(':')[1]} of the record, response {s.window[1]}",
+        rejected=len(reasons), reasons=reasons, window=window_text(s),
         frequency_hz=est.frequency_hz[band], H1=est.H1[band], H2=est.H2[band], coherence=coh)
+    run.memory.setdefault("impact", {})[name] = result
+    planned = run.memory.setdefault("impact_axis", plan.frequency_axis(run.fs))
+    # checked here, so the writer thread only ever gets values that fit the slots
+    check_frf_point(result["frequency_hz"], planned, result["H1"], result["H2"], coh)
+    run.writer.write_result(partial(write_frf_point, name=name, H1=result["H1"],
+                                    H2=result["H2"], coherence=coh, records=list(firsts),
+                                    rejected=len(reasons), reasons=list(reasons)),
+                            f"FRF of {name}")
     msg = (f"{name}: {est.averages} averages, {len(reasons)} rejected, coherence min "
            f"{float(np.min(coh)):.3f} mean {float(np.mean(coh)):.4f}")
     run.event("frf", msg)
