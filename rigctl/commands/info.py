@@ -23,7 +23,12 @@ incomplete).
                    "last_sample": 9999, "open": false}, ...],
      "events": [{"time_s": 0.0, "sample": 0, "kind": "start", "message": "..."}, ...],
      "metadata": {"start_time": ..., "software_version": ..., "operator": ..., "host": ...,
-                  "arm_length_m": ..., "plan": {...}, "instruments": {...}, "sensors": {...}}}
+                  "arm_length_m": ..., "plan": {...}, "instruments": {...}, "sensors": {...}},
+     # an impact run only: its measured FRF points, and the planned ones not measured (yet)
+     "frf": {"p001": {"response_node": 1, "response_component": 3, "reference_node": 9,
+                      "reference_component": 3, "quantity": "mobility", "averages": 3,
+                      "rejected": 0, "lines": 2000, "frequency_hz": [0.5, 1000.0]}, ...},
+     "frf_not_measured": ["p003", ...]}
 
 NaN values are written as null.  ``state``: ``complete`` (clean end),
 ``closed-incomplete`` (the writer closed it but the run was aborted or had
