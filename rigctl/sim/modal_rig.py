@@ -21,7 +21,9 @@ amplifier are served but drive nothing.
   stiffness), the peak force scattered by ``peak_scatter`` (an operator's
   hand); hit numbers in ``double_hits`` get a second, weaker impact
   ``double_hit_delay_s`` later, those in ``overload_hits`` a blow of
-  ``overload_peak_n``.
+  ``overload_peak_n``.  The load cell's output carries ``noise_n`` RMS of
+  electrical noise (it measures, it does not excite the structure): a live
+  IEPE input never reads exactly 0 V, which ``rigctl check`` tests.
 * **LDV.**  Measures the velocity along the model DOF it points at (moved per
   point); decoder noise (RMS) and range (the output clips beyond it).
 * **The operator.**  :meth:`ModalPhysics.operator_point` points the LDV or
@@ -71,6 +73,7 @@ class HammerConfig:
     double_hit_fraction: float = 0.35
     overload_hits: list = field(default_factory=list)
     overload_peak_n: float = 215.0            # just inside the default input range (222 N)
+    noise_n: float = 0.002                    # load cell + conditioning noise, RMS [N]
 
     @property
     def pulse_width_s(self) -> float:
@@ -155,6 +158,8 @@ class ModalPhysics:
         self._zi = np.zeros((len(self._ba), 2))
         self._sample = 0
         self._rng = np.random.default_rng(c.seed)
+        # its own stream: the load cell's noise leaves the LDV noise sequence as it was
+        self._rng_force = np.random.default_rng([c.seed, 1])
         self._pulses: list[_Pulse] = []
         self.hits_scheduled = 0
         self._last_force = 0.0
@@ -262,7 +267,8 @@ class ModalPhysics:
             v = np.clip(v, -c.ldv.range_m_s, c.ldv.range_m_s)
             self._last_force = float(force[-1])
         self._sample += n
-        volts_f = c.force_volts_per_n * force
+        measured = force + c.hammer.noise_n * self._rng_force.standard_normal(n) if n else force
+        volts_f = c.force_volts_per_n * measured
         volts_v = c.ldv.volts_per_m_s * v
         self.last_overload = {"force": bool(n and np.max(np.abs(volts_f)) > self.ranges["force"]),
                               "velocity": False}
