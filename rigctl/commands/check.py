@@ -26,6 +26,10 @@
    AC-coupled force and acceleration through the inverse of the AC
    coupling, then the run's watchdog, on every channel).
 
+With an ``impact`` plan (the modal set-up: hammer and LDV) steps 1–3 are
+the same, with the load cell and the response sensor as the live inputs,
+and step 4 is the hit check of :mod:`rigctl.commands.check_modal`.
+
 Prints one line per test (``ok`` / ``FAIL: reason``) and a verdict.  Exit
 status: 0 all passed; 4 something failed (the reasons are printed); 2 bad
 usage or plan; SIGINT, SIGTERM, SIGHUP: ramp down, output off, amplifier
@@ -38,6 +42,7 @@ import math
 import signal
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -210,7 +215,10 @@ def run(args) -> int:
         for sig in SIGNAL_STATUS:
             old[sig] = signal.signal(sig, stopper)
     try:
-        _check(rig, plan, f, float(args.drive), rep, stopper)
+        if getattr(plan, "kind", "") == "impact":
+            _check_modal(rig, plan, rep, stopper)
+        else:
+            _check(rig, plan, f, float(args.drive), rep, stopper)
     except Stopped as exc:
         rep.fail("check stopped", f"{exc}: ramped down, output off, amplifier disabled")
     except Exception as exc:       # a driver fault in the middle of a step
@@ -236,12 +244,45 @@ def run(args) -> int:
     return EXIT_OK
 
 
+@dataclass
+class Rest:
+    """What the rest check measured, for the check that follows."""
+    dig: object
+    labels: list[str]                 # digitizer inputs, in channel order
+    sens: dict                        # label -> SensorCal
+    noise: dict                       # label -> noise floor [SI units, rms]
+    fs: float
+    block: int
+    watchdog: Watchdog
+
+
 def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
-    from ..acquisition import BlockPath, Conditioner
-    from ..rig_setup import AC_CORNER_HZ, block_size_for, drive_hint
+    stopper = stopper or _Stopper(rig)
+    if not check_instruments(rig, rep, stopper):
+        return
+    rest = check_at_rest(rig, plan, rep, stopper, SENSORS + ("drive",), SENSORS)
+    if rest is None:
+        return
+    _loop_check(rig, plan, f, drive_vpp, rep, stopper, rest)
+
+
+def _check_modal(rig, plan, rep: _Report, stopper=None):
+    """The modal set-up (an ``impact`` plan): :mod:`rigctl.commands.check_modal`."""
+    from .check_modal import hit_check
 
     stopper = stopper or _Stopper(rig)
+    if not check_instruments(rig, rep, stopper):
+        return
+    inputs = ("force", plan.response_channel)
+    rest = check_at_rest(rig, plan, rep, stopper, inputs, inputs)
+    if rest is None:
+        return
+    hit_check(rig, plan, rep, stopper, rest)
 
+
+def check_instruments(rig, rep: _Report, stopper) -> bool:
+    """Steps 1 and 2 (identities, error queues, status, the generator's
+    power-on state); False when the check cannot go on."""
     problems = rig.connect(required=("generator", "digitizer", "amplifier"))
     for name, idn in rig.identities.items():
         rep.ok(f"{name} identity", f"{idn['manufacturer']} {idn['model']} s/n {idn['serial']} "
@@ -249,7 +290,7 @@ def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
     for p in problems:
         rep.fail("connect", p)
     if rig.generator is None or rig.digitizer is None:
-        return
+        return False
     for name, errs in rig.error_queues().items():
         rep.test(f"{name} error queue", not errs, "empty",
                  "pending: " + "; ".join(f"{c}, {m!r}" for c, m in errs))
@@ -270,6 +311,14 @@ def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
              "output off after *RST (after a crash or power loss the interlock is the last line)",
              "output ON after *RST: set the generator's power-on state to output off")
     stopper.check()
+    return True
+
+
+def check_at_rest(rig, plan, rep: _Report, stopper, inputs, live) -> Rest | None:
+    """Step 3: configure the digitizer as for the run, record 0.5 s at rest;
+    ``inputs`` must be wired, the sensors in ``live`` must show a signal.
+    None when something failed (the next step is skipped)."""
+    from ..rig_setup import block_size_for
 
     fs = float(plan.sample_rate_hz)
     block = block_size_for(fs)
@@ -277,7 +326,7 @@ def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
     dig = rig.digitizer
     labels = [l for l, _ in sorted(rig.channel_map.items(), key=lambda kv: kv[1])]
     sens = {l: rig.sensors[l] for l in labels}
-    for need in SENSORS + ("drive",):
+    for need in inputs:
         if need not in labels:
             rep.fail(f"input {need}", "no digitizer input carries this signal")
     watchdog = Watchdog(plan.limits)
@@ -296,7 +345,7 @@ def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
         if ovl[l]:
             rep.fail(f"{l} at rest", "overloaded (over its input range, or the sensor reports overload)")
             continue
-        if l in SENSORS and std_v == 0.0:
+        if l in live and std_v == 0.0:
             rep.fail(f"{l} at rest", f"no signal: reads exactly {mean_v:g} V (disconnected, or no "
                                      f"IEPE supply)")
             continue
@@ -314,9 +363,20 @@ def _check(rig, plan, f, drive_vpp, rep: _Report, stopper=None):
         watchdog.rest_position = float(x[:, labels.index("displacement")].mean()
                                        / sens["displacement"].sensitivity)
     if rep.failures:
-        rep.out("skipping the loop check: the rig failed the checks above")
-        return
+        what = "the hit check" if getattr(plan, "kind", "") == "impact" else "the loop check"
+        rep.out(f"skipping {what}: the rig failed the checks above")
+        return None
+    return Rest(dig, labels, sens, noise, fs, block, watchdog)
 
+
+def _loop_check(rig, plan, f, drive_vpp, rep: _Report, stopper, rest: Rest):
+    """Step 4: the loop check of the shaker rig."""
+    from ..acquisition import BlockPath, Conditioner
+    from ..rig_setup import AC_CORNER_HZ, drive_hint
+
+    dig, labels, sens, noise = rest.dig, rest.labels, rest.sens, rest.noise
+    fs, block, watchdog = rest.fs, rest.block, rest.watchdog
+    gen, amp = rig.generator, rig.amplifier
     # ---- loop check
     broken: list[str] = []
     # the run's block path: the AC-coupled force and acceleration are checked
