@@ -206,6 +206,37 @@ def test_a_complete_run_streams_exactly_what_it_computed(tmp_path, capsys, monke
             for key in ("frequency_hz", "H1", "H2", "coherence"):
                 assert np.array_equal(getattr(p, key), want[key]), (p.name, key)
             assert p.rejected == want["rejected"] and p.window == want["window"]
+    # rigctl export --frf: the same FRFs as UFF 58 and the CSV table, read back by identify
+    from identify.modal.frf_io import read_csv, read_uff
+    uff, csv = tmp_path / "frf.uff", tmp_path / "frf.csv"
+    assert rigctl_main(["export", str(out), "--frf", "--uff", str(uff), "--csv", str(csv)]) == 0
+    text = capsys.readouterr().out
+    assert f"wrote {uff}: 3 FRF point(s), mobility, as UFF datasets 58 (function type 4)" in text
+    want = {fr.response: fr for fr in read_runfile(out)}
+    for got in (read_uff(uff), read_csv(csv)):
+        assert sorted(fr.response for fr in got) == sorted(want)
+        for fr in got:
+            w = want[fr.response]
+            assert fr.reference == (9, 3) and fr.quantity == "mobility"
+            assert np.allclose(fr.freq_hz, w.freq_hz, rtol=1e-9, atol=0)
+            # UFF's ASCII format keeps about 12 digits; the CSV 17
+            assert np.max(np.abs(fr.H - w.H)) < 1e-9 * np.max(np.abs(w.H))
+
+
+def test_export_frf_of_a_run_without_frfs_is_one_line(tmp_path, capsys):
+    from rigctl.blocks import Block
+    path = tmp_path / "shaker.h5"
+    w = RunWriter(path, [ChannelSpec("force", "force", "N")], sample_rate_hz=1000.0)
+    w.start()
+    w.put(Block(0, {"force": np.zeros(100, np.float32)}, t_wall=time.time()))
+    w.close()
+    assert rigctl_main(["export", str(path), "--frf", "--uff", str(tmp_path / "o.uff")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"rigctl: {path}: no run with impact results (/runs/<name>/frf)", err
+    assert not (tmp_path / "o.uff").exists()
+    assert rigctl_main(["export", str(path), "--frf", "--uff", str(tmp_path / "o.uff"),
+                        "--binary"]) == 2
+    assert "--binary and --channels apply to time data" in capsys.readouterr().err
 
 
 # -- the layout and the writer's result queue, without a rig -----------------------

@@ -24,6 +24,13 @@ flush, cut at a sample-counter break).  Output is written to a temporary
 name in the same folder and renamed, so a failure never leaves a partial
 file under the real name.
 
+``--frf`` (an impact run): the measured FRFs (``/runs/<run>/frf``, the
+points done so far) instead of the time channels, as ``identify update``
+reads them: ``--uff`` one dataset 58 per point, function type 4 (FRF), in
+the run's quantity (mobility, receptance or accelerance over force, SI),
+response and reference node/direction as in the run; ``--csv`` the
+documented FRF table (README, "Measured FRFs").
+
 An incomplete run is exported with a ``warning:`` line after the result.
 
 Exit status: 0 written; 2 bad input (missing/not a run file, a malformed
@@ -67,6 +74,8 @@ def add_arguments(p) -> None:
     p.add_argument("--binary", action="store_true", help="UFF: binary 58b instead of ASCII")
     p.add_argument("--channels", metavar="A,B,..", help="UFF: only these channels (dataset names)")
     p.add_argument("--run", metavar="NAME", help="which run of a file holding several")
+    p.add_argument("--frf", action="store_true",
+                   help="an impact run's measured FRFs instead of the time channels")
 
 
 def uff_channels(path, run=None, channels=None):
@@ -201,6 +210,8 @@ def run(args) -> int:
     if not args.uff and not args.csv:
         raise UsageError("export: give --uff OUT.uff and/or --csv OUT.csv")
     channels = None
+    if getattr(args, "frf", False) and (args.binary or args.channels):
+        raise UsageError("--binary and --channels apply to time data, not to --frf")
     if args.channels:
         channels = [c.strip() for c in args.channels.split(",") if c.strip()]
         if not args.uff:
@@ -238,7 +249,44 @@ def _run_state(path, run):
             f"its samples up to the last flush were exported; {recover_hint(path)}")
 
 
+def write_frf_export(path, out, run=None, uff=True) -> tuple[int, str]:
+    """The measured FRFs of an impact run as UFF 58 or the FRF CSV table;
+    (points written, their quantity)."""
+    from identify.modal.frf_io import read_runfile
+    from identify.modal.frf_io import write_csv as write_frf_csv
+    from identify.modal.frf_io import write_uff as write_frf_uff
+    from identify.structure.errors import ModelError
+
+    try:
+        frfs = read_runfile(path, run)
+    except ModelError as exc:
+        raise RecordingError(path, str(exc).split(": ", 1)[-1]) from None
+    kinds = {fr.quantity for fr in frfs}
+    quantity = kinds.pop() if len(kinds) == 1 else "receptance"
+
+    def writer(tmp):
+        if uff:
+            try:
+                write_frf_uff(tmp, frfs, quantity)
+            except OSError:
+                raise
+            except Exception as exc:  # pyuff wraps its failures in Exception
+                raise RecordingError(out, f"cannot write the UFF file ({exc})") from None
+        else:
+            write_frf_csv(tmp, frfs, quantity)
+
+    write_atomic(out, writer)
+    return len(frfs), quantity
+
+
 def _export(args, channels):
+    if getattr(args, "frf", False):
+        for out, uff in ((args.uff, True), (args.csv, False)):
+            if out:
+                n, q = write_frf_export(args.run_file, out, args.run, uff)
+                form = "UFF datasets 58 (function type 4)" if uff else "the FRF CSV table"
+                print(f"wrote {out}: {n} FRF point(s), {q}, as {form}")
+        return
     if args.uff:
         k = write_uff(args.run_file, args.uff, args.run, channels, args.binary)
         print(f"wrote {args.uff}: {k} UFF dataset(s) 58{'b' if args.binary else ''}")
