@@ -310,3 +310,53 @@ def test_a_streamed_point_without_its_done_flag_is_refused_with_its_name(tmp_pat
         del g["frf/p005/done"]
         with pytest.raises(FrfLayoutError, match=r"frf/p005: missing 'done'"):
             read_frf_points(g["frf"], "frf")
+
+
+_WRITER = """
+import sys, h5py, numpy as np
+from identify.modal.frf_points import FrfPointSpec, create_frf_points, frequency_axis, write_frf_point
+f = h5py.File(sys.argv[1], "w", libver="latest")
+g = f.create_group("runs/r")
+ax = frequency_axis(1000.0, 1000, 100.0)
+create_frf_points(g, [FrfPointSpec(n, (k, 3), (9, 3), "mobility", "") for k, n in ((1, "p001"), (2, "p002"))],
+                  ax, 1)
+f.swmr_mode = True
+f.flush()
+print("ready", flush=True)
+for k, n in ((1, "p001"), (2, "p002")):
+    sys.stdin.readline()
+    write_frf_point(g, n, H1=ax * k, H2=ax, coherence=ax * 0 + 1, records=[k], rejected=0, reasons=[])
+    f.flush()
+    print("written", flush=True)
+sys.stdin.readline()
+f.close()
+"""
+
+
+def test_a_reader_that_keeps_the_file_open_sees_each_point_as_it_is_written(tmp_path):
+    """As `rigctl monitor` would: one SWMR open, the points re-read (refreshed)
+    after each write of another process."""
+    path = tmp_path / "lv.h5"
+    script = tmp_path / "w.py"
+    script.write_text(_WRITER)
+    p = subprocess.Popen([sys.executable, str(script), str(path)], stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "ready"
+        ax = frequency_axis(1000.0, 1000, 100.0)
+        with h5py.File(path, "r", swmr=True) as f:
+            g = f["runs/r/frf"]
+            assert read_frf_points(g, "frf") == []
+            for k, name in ((1, "p001"), (2, "p002")):
+                p.stdin.write("\n")
+                p.stdin.flush()
+                assert p.stdout.readline().strip() == "written"
+                pts = read_frf_points(g, "frf")
+                assert [q.name for q in pts][-1] == name and len(pts) == k
+                assert np.array_equal(pts[-1].H1, ax * k)
+        p.stdin.write("\n")
+        p.stdin.flush()
+        assert p.wait(30) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
