@@ -331,7 +331,6 @@ class RunWriter:
                           arm_length_m=arm_length_m, start_time=start_time or utc_now_iso())
         self._mode = mode
         self._prepare = prepare
-        self._n_results = 0
         self._queue: queue.Queue = queue.Queue(maxsize=int(queue_blocks))
         self.put_timeout_s = float(put_timeout_s)
         self.flush_interval_s = float(flush_interval_s)
@@ -800,7 +799,6 @@ class RunWriter:
             write(self._group)
         except (TypeError, ValueError, KeyError) as exc:
             self._error(f"{what} not written ({type(exc).__name__}: {exc})")
-        self._n_results += 1
         self._flush(force_fsync=True)
 
     def _append_event(self, t_wall, row, kind, message):
