@@ -179,6 +179,11 @@ def test_kill_9_keeps_the_finished_points_and_recover_marks_the_rest(killed_run,
         assert_points(g, ["p001"])
     info = rigctl_json("info", str(out))
     assert list(info["frf"]) == ["p001"] and info["frf_not_measured"] == ["p003", "p017"]
+    text = subprocess.run([RIGCTL, "info", str(out)], capture_output=True, text=True,
+                          timeout=120).stdout
+    assert "FRF points (1 of 3 measured; not measured: p003 p017):" in text
+    assert "p001  response node 1 component 3, reference node 9 component 3: mobility, " \
+           "2 averages" in text
     (fr,) = read_runfile(out)            # what `identify update` reads
     assert fr.response == (1, 3) and fr.reference == (9, 3)
 
