@@ -23,6 +23,8 @@ import tomllib
 
 from identify.hinge import HingeParams, paper_hinge
 
+from .fin_config import FinConfig
+
 #: The channels the digitizer records, in the order the engine stacks them.
 CHANNELS = ("force", "displacement", "acceleration", "drive", "current")
 
@@ -353,6 +355,9 @@ class RigConfig:
     digitizer: DigitizerConfig = field(default_factory=DigitizerConfig)
     extra: ExtraPhysics = field(default_factory=ExtraPhysics)
     numerics: NumericsConfig = field(default_factory=NumericsConfig)
+    #: The coupled fin, the rig's structure when ``[sim] structure = "fin"``
+    #: (``rigctl.sim.fin_config``); unused by the single-DOF hinge rig.
+    fin: FinConfig = field(default_factory=FinConfig)
 
     def __post_init__(self):
         if self.sample_rate_hz <= 0:

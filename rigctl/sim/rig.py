@@ -45,6 +45,10 @@ key                            default     meaning
                                            original head), "keyence-lkg" or
                                            "polytec-ofv" (:mod:`rigctl.sim.sim_lasers`)
 ``laser_decimals``             4           LK-G: decimals of the measured values
+``structure``                  "hinge"     what the shaker drives: "hinge" (the
+                                           single-DOF hinge, :mod:`rigctl.sim.physics`)
+                                           or "fin" (the coupled fin, its options the
+                                           ``[fin]`` table: :mod:`rigctl.sim.fin_physics`)
 =============================  ==========  ==========================================
 """
 
@@ -74,7 +78,8 @@ class SimConfigError(ValueError):
 
 
 #: the allowed values of the string options of [sim]
-CHOICES = {"laser_protocol": ("rigctl", "keyence-lkg", "polytec-ofv")}
+CHOICES = {"laser_protocol": ("rigctl", "keyence-lkg", "polytec-ofv"),
+           "structure": ("hinge", "fin")}
 
 
 @dataclass
@@ -91,6 +96,7 @@ class SimOptions:
     keysight_memory: int = 2_000_000
     laser_protocol: str = "rigctl"
     laser_decimals: int = 4
+    structure: str = "hinge"
 
 
 @dataclass
@@ -167,7 +173,25 @@ def load_sim_config(path=None, data: dict | None = None) -> SimConfigFile:
     for name in sim.iepe_sensors:
         if name not in _channel_names(rig):
             raise SimConfigError(f"{where}: sim.iepe_sensors: unknown signal {name!r}")
+    if sim.structure == "fin":
+        _check_fin(rig, path, where)
     return SimConfigFile(rig, sim, faults)
+
+
+def _check_fin(rig, path, where: str) -> None:
+    """The fin's own checks now, so a bad [fin] is a one-line config error;
+    ``fin.hinge_model`` is relative to the config file's folder."""
+    import dataclasses as dc
+    from pathlib import Path
+
+    from .fin_physics import check_fin_config
+    hm = rig.fin.hinge_model
+    if hm and path is not None and not Path(hm).is_absolute():
+        rig.fin = dc.replace(rig.fin, hinge_model=str(Path(path).parent / hm))
+    try:
+        check_fin_config(rig)
+    except ValueError as exc:
+        raise SimConfigError(f"{where}: {exc}") from None
 
 
 def _channel_names(config) -> tuple[str, ...]:
@@ -213,6 +237,9 @@ class SimulatedRig:
             from .config import RigConfig
             config = RigConfig()
         self.config = config
+        if physics is None and self.options.structure == "fin":
+            from .fin_physics import FinRigPhysics
+            physics = FinRigPhysics(config)
         if physics is None:
             from .physics import RigPhysics
             physics = RigPhysics(config)

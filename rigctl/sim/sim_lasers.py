@@ -101,6 +101,8 @@ class OfvProtocol(LaserProtocol):
         arm = float(getattr(self.rig.config, "arm_length_m", 0.1))
         if not isinstance(state, dict):
             return 0.0
+        if "tip_velocity_m_s" in state:          # a structure with its own tip point (the fin)
+            return float(state["tip_velocity_m_s"])
         return float(state.get("theta_dot", 0.0)) * arm
 
     def overrange(self) -> bool:
