@@ -1,0 +1,221 @@
+"""The simulated rig running the coupled fin: the resumable stepper, the
+fin rig's physics against the reduced model's exact FRF, its concealed
+effects, its electrics and its configuration errors."""
+
+import numpy as np
+import pytest
+
+from identify.fin.model import build_model
+from identify.fin.newmark import simulate
+from identify.fin.stepper import HingeStepper
+from identify.hinge import paper_hinge
+from rigctl.sim.config import RigConfig
+from rigctl.sim.fin_physics import FinRigPhysics
+from rigctl.sim.fin_structure import point_row
+from rigctl.sim.rig import SimConfigError, load_sim_config
+
+FS = 51200.0
+K2 = paper_hinge().K2
+#: a linear hinge K2 (no free-play, friction or preload) and light hinge damping
+LINEAR = {"hinge": {"K1": K2, "K3": K2, "Fc": 0.0, "P": 0.0, "C1": 0.02}}
+
+
+@pytest.fixture(scope="module")
+def model():
+    return build_model()
+
+
+def test_stepper_in_blocks_is_simulate_in_one(model):
+    """Cut into uneven blocks, the stepper follows newmark.simulate's
+    trajectory (same state, same located events) to round-off."""
+    p = paper_hinge().replace(J=0.0)
+    h, n = 1 / FS, 12000
+    f = lambda t: 20 * np.sin(2 * np.pi * 60 * t + 0.3)
+    x0 = simulate(model, p, f, h, 1000).x          # a moving, mid-record state
+    g = lambda t: f(t + 1000 * h)
+    ref = simulate(model, p, g, h, n, x0=x0)
+    st = HingeStepper(model.M, model.C, model.Ks, model.e, model.b_tip, p, h, x0=x0, F_start=g(0.0))
+    F = g(h * np.arange(n + 1))
+    X = np.vstack([st.run(F[1 + a:1 + min(a + 777, n)]) for a in range(0, n, 777)])
+    assert ref.events > 10 and st.events == ref.events
+    scale = np.abs(ref.phi).max()
+    assert np.abs(X[:, model.n - 1] - ref.phi[1:]).max() < 1e-7 * scale
+    assert np.abs(X[:, :model.n] @ model.b_tip - ref.y[1:, 0]).max() < 1e-7 * np.abs(ref.y).max()
+
+
+def test_stepper_rejects_a_hinge_vector_that_is_not_one_coordinate(model):
+    e = model.e.copy()
+    e[0] = 0.5
+    with pytest.raises(ValueError, match="unit vector"):
+        HingeStepper(model.M, model.C, model.Ks, e, model.b_tip, paper_hinge(), 1 / FS)
+
+
+def _dwell(ph, f_hz, vpp, settle_s=0.6, seconds=0.5):
+    ph.set_drive("SIN", f_hz, vpp)
+    ph.advance(int(settle_s * FS))
+    o = ph.advance(int(seconds * FS), with_truth=True)
+    return _phasor(o["tip_a"], f_hz) / _phasor(o["force_n"], f_hz), o
+
+
+def _phasor(y, f_hz):
+    """Complex amplitude at f_hz by a least-squares sine fit (no leakage from a
+    record that is not a whole number of periods)."""
+    t = np.arange(y.size) / FS
+    A = np.column_stack([np.cos(2 * np.pi * f_hz * t), np.sin(2 * np.pi * f_hz * t), np.ones_like(t)])
+    c = np.linalg.lstsq(A, y, rcond=None)[0]
+    return c[0] - 1j * c[1]
+
+
+def accelerance(m, C, K, b, f_hz):
+    w = 2 * np.pi * f_hz
+    return -w * w * (b @ np.linalg.solve(K - w * w * m + 1j * w * C, b))
+
+
+def test_linear_fin_rig_has_the_models_driving_point_frf():
+    """Force sensor -> accelerometer of the rig on a linear hinge = the
+    reduced fin's own tip accelerance (the shaker is outside the force
+    sensor), within 0.5 % in magnitude and 0.5 degree, across the first mode."""
+    cfg = RigConfig.from_dict(LINEAR)
+    ph = FinRigPhysics(cfg)
+    ph.set_amplifier(True, 10.0)
+    fm = ph.rig.model
+    C = fm.C + 0.02 * np.outer(fm.e, fm.e)
+    for f in (40.0, 61.3, 90.0):
+        H, _ = _dwell(ph, f, 0.05)
+        ref = accelerance(fm.M, C, fm.K(K2), fm.b_tip, f)
+        assert abs(H / ref - 1) < 5e-3, (f, H, ref)
+
+
+def test_fin_rig_at_rest_stays_at_rest():
+    for d in ({}, LINEAR, {"hinge": {"Fc": 0.0}}):       # stuck at 0; linear; free-play, no friction
+        ph = FinRigPhysics(RigConfig.from_dict(d))
+        o = ph.advance(4096, with_truth=True)
+        assert np.abs(o["tip_a"]).max() < 1e-6, d
+        assert np.ptp(o["tip_w"]) < 1e-12, d
+    assert FinRigPhysics(RigConfig()).state["stuck"]          # friction holds the paper's hinge at 0
+
+
+def test_default_fin_sticks_at_a_low_level_and_slips_at_a_higher_one():
+    ph = FinRigPhysics(RigConfig())
+    ph.set_amplifier(True, 10.0)
+    _, lo = _dwell(ph, 60.0, 0.004, settle_s=0.2, seconds=0.2)
+    _, hi = _dwell(ph, 60.0, 0.4, settle_s=0.2, seconds=0.2)
+    assert lo["stuck"].all() and np.ptp(lo["phi"]) < 1e-9
+    assert 0.05 < hi["stuck"].mean() < 0.95 and np.ptp(hi["phi"]) > 1e-3
+    assert ph.events > 10
+
+
+def test_amplifier_off_means_no_current_and_no_drive():
+    ph = FinRigPhysics(RigConfig.from_dict(LINEAR))
+    ph.set_amplifier(True, 10.0)
+    ph.set_drive("SIN", 60.0, 0.5)
+    on = ph.advance(8192, with_truth=True)
+    assert np.abs(on["coil_current_a"]).max() > 0.05
+    ph.set_amplifier(False)
+    off = ph.advance(8192, with_truth=True)
+    assert np.all(off["coil_current_a"] == 0.0) and np.all(off["amplifier_v"] == 0.0)
+    # the fin rings down, no longer driven
+    assert np.ptp(off["tip_w"][-2000:]) < 0.2 * np.ptp(on["tip_w"])
+
+
+def test_over_current_trips_the_amplifier():
+    cfg = RigConfig.from_dict({**LINEAR, "amplifier": {"current_limit_a": 1.0}})
+    ph = FinRigPhysics(cfg)
+    ph.set_amplifier(True, 10.0)
+    ph.set_drive("DC", 0.0, 0.0, offset_v=0.5)      # 5 V on the 2 ohm coil: 2.5 A
+    o = ph.advance(int(0.2 * FS), with_truth=True)
+    assert ph.amplifier_state()["fault"] == "over_current"
+    i_trip = int(np.flatnonzero(o["coil_current_a"] != 0.0)[-1])
+    # 20 ms above the limit, checked every 256 samples (5 ms)
+    assert 0.02 * FS <= i_trip <= 0.02 * FS + 3 * 256
+    assert np.all(o["coil_current_a"][i_trip + 1:] == 0.0)
+
+
+def test_truncated_mode_is_in_the_rig_not_in_the_model():
+    base = FinRigPhysics(RigConfig.from_dict(LINEAR)).rig.model
+    rig = FinRigPhysics(RigConfig.from_dict({**LINEAR, "fin": {"extra_modes_b": 2}})).rig.model
+    assert rig.n == base.n + 2
+    fb, fr = base.frequencies_hz(K2), rig.frequencies_hz(K2)
+    # the first modes agree; the rig has modes the model does not (more of B below the top)
+    assert abs(fr[0] / fb[0] - 1) < 0.01
+    assert np.sum(fr < fb[-1]) > np.sum(fb < fb[-1])
+
+
+def test_interface_spring_stiffens_the_hinge_mode():
+    k = 15.0
+    ph = FinRigPhysics(RigConfig.from_dict({**LINEAR, "fin": {"interface_stiffness": {
+        "enabled": True, "stiffness_nm_per_rad": k}}}))
+    fm = ph.rig.model
+    ph.set_amplifier(True, 10.0)
+    f_stiff = fm.frequencies_hz(K2 + k)[0]
+    assert f_stiff > 1.05 * fm.frequencies_hz(K2)[0]
+    C = fm.C + 0.02 * np.outer(fm.e, fm.e)
+    H, _ = _dwell(ph, f_stiff, 0.05)
+    assert abs(H / accelerance(fm.M, C, fm.K(K2 + k), fm.b_tip, f_stiff) - 1) < 5e-3
+
+
+def test_point_damper_is_not_modal():
+    c = 0.3
+    ph = FinRigPhysics(RigConfig.from_dict({**LINEAR, "fin": {"nonproportional_damping": {
+        "enabled": True, "damping_n_s_per_m": c, "location": "tip_trailing"}}}))
+    fm = ph.rig.model
+    _, V = fm.frequencies_hz(K2, n=4, shapes=True)
+    r = point_row(fm, "tip_trailing")
+    Cd = c * np.outer(r, r)
+    Cm = V.T @ (fm.C + Cd) @ V
+    off = np.abs(Cm - np.diag(np.diag(Cm))).max()
+    assert off > 0.05 * abs(Cm[0, 0])              # couples the modes: not proportional
+    ph.set_amplifier(True, 10.0)
+    f = fm.frequencies_hz(K2)[0]
+    H, _ = _dwell(ph, f, 0.05)
+    ref = accelerance(fm.M, fm.C + 0.02 * np.outer(fm.e, fm.e) + Cd, fm.K(K2), fm.b_tip, f)
+    assert abs(H / ref - 1) < 5e-3
+
+
+def test_stiffness_drift_applies_to_the_fin_hinge():
+    ph = FinRigPhysics(RigConfig.from_dict({**LINEAR, "extra": {"stiffness_drift": {
+        "enabled": True, "stiffness_change": -0.1, "duration_s": 0.01}}}))
+    ph.set_amplifier(True, 10.0)
+    ph.advance(1024)
+    ph.advance(1024)
+    assert ph.state["stiffness_scale"] == pytest.approx(0.9)
+    assert ph._stepper.hinge.K2 == pytest.approx(0.9 * K2)
+
+
+def _load(tmp_path, text):
+    p = tmp_path / "fin.toml"
+    p.write_text(text)
+    return load_sim_config(p)
+
+
+def test_sim_config_chooses_the_fin(tmp_path):
+    cfg = _load(tmp_path, '[sim]\nstructure = "fin"\n[fin]\nmodes_b = 4\n')
+    assert cfg.sim.structure == "fin" and cfg.rig.fin.modes_b == 4
+    assert _load(tmp_path, "").sim.structure == "hinge"
+
+
+def test_hinge_model_file_is_read_relative_to_the_config(tmp_path):
+    import json
+    p = paper_hinge().as_dict()
+    p.update(K2=50.0)
+    (tmp_path / "hinge.json").write_text(json.dumps({"model": "hinge_eq3", "parameters": p}))
+    cfg = _load(tmp_path, '[sim]\nstructure = "fin"\n[fin]\nhinge_model = "hinge.json"\n')
+    assert FinRigPhysics(cfg.rig).hinge.K2 == 50.0
+
+
+@pytest.mark.parametrize("text, words", [
+    ('[sim]\nstructure = "wing"\n', ["sim.structure", "'wing'", "hinge, fin"]),
+    ('[sim]\nstructure = "fin"\n[fin]\nmodes_b = 0\n', ["fin.modes_a", "modes_b", "got 1 and 0"]),
+    ('[sim]\nstructure = "fin"\n[fin]\nmode_b = 3\n', ["fin.mode_b", "expected one of"]),
+    ('[sim]\nstructure = "fin"\n[fin.nonproportional_damping]\nlocation = "root"\n',
+     ["location", "'root'", "tip_trailing"]),
+    ('[sim]\nstructure = "fin"\n[fin]\nhinge_model = "nope.json"\n', ["fin.hinge_model", "nope.json"]),
+    ('[sim]\nstructure = "fin"\n[extra.wing_mode]\nenabled = true\n', ["extra.wing_mode", "fin"]),
+])
+def test_bad_fin_config_is_one_line_naming_the_key(tmp_path, text, words):
+    with pytest.raises(SimConfigError) as err:
+        _load(tmp_path, text)
+    msg = str(err.value)
+    assert "\n" not in msg and str(tmp_path / "fin.toml") in msg
+    for w in words:
+        assert w in msg, msg
