@@ -68,8 +68,19 @@ class HingeStepper:
         self.K = self._K0 + self.k_ref * np.outer(e, e)
         op = operator(self.M, self.C, self.K, e, self.load, h)
         self.Phi, self.g, self.w = op.Phi, op.g, op.w
-        # one matvec per step: [Φ | Φ w | g] @ [p, ρ, F] (see run)
-        self._Q = np.ascontiguousarray(np.hstack([op.Phi, (op.Phi @ op.w)[:, None], op.g[:, None]]))
+        # Newmark's a_k meets the equilibrium at step k, so it is a function of
+        # [u, v]_k, F_k and ρ_k (as in simulate): the loop carries the
+        # predictor p of [u, v] only, s_k = p_k + w_s ρ_k, and one matvec
+        # Q @ [p_k, ρ_k, F_k, F_{k+1}] gives p_{k+1}.
+        n2 = 2 * self.n
+        Minv = np.linalg.inv(self.M)
+        self._Aa = np.hstack([-Minv @ self.K, -Minv @ self.C])
+        self._aF, self._arho = Minv @ self.load, -Minv @ e
+        Pa = op.Phi[:n2, n2:]
+        Phis = op.Phi[:n2, :n2] + Pa @ self._Aa
+        self._ws = op.w[:n2]
+        self._Q = np.ascontiguousarray(np.column_stack(
+            [Phis, Phis @ self._ws + Pa @ self._arho, Pa @ self._aF, op.g[:n2]]))
         self._kk = [k - self.k_ref for k in slopes(self.hinge)[0]]
         self._ds = slopes(self.hinge)[1]
 
@@ -118,12 +129,24 @@ class HingeStepper:
     def stuck(self) -> bool:
         return self.branch[1] == STICK
 
+    def _full(self, sk, Fk, rk):
+        """[u, v, a] from [u, v], the load and ρ at a step."""
+        return np.concatenate([sk, self._Aa @ sk + self._aF * Fk + self._arho * rk])
+
+    def _split_row(self, x):
+        """(p, ρ) of a full state x: ρ from its equilibrium (exact when x meets
+        it, as a split step's end does), p = s − w_s ρ."""
+        n2 = 2 * self.n
+        r = x[n2:] - self._Aa @ x[:n2] - self._aF * self.F_last
+        rho = float(self._arho @ r) / float(self._arho @ self._arho)
+        return x[:n2] - self._ws * rho, rho
+
     def run(self, F) -> np.ndarray:
         F = np.asarray(F, float)
-        ns, N = F.size, 3 * self.n
+        ns, n2 = F.size, 2 * self.n
         if ns == 0:
-            return np.empty((0, N))
-        Q, w = self._Q, self.w
+            return np.empty((0, 3 * self.n))
+        Q, w, ws = self._Q, self.w, self._ws
         ip, iv = self.ip, self.iv
         wp, wv = float(w[ip]), float(w[iv])
         p_ = self.hinge
@@ -131,17 +154,19 @@ class HingeStepper:
         kk, ds = self._kk, self._ds
         branch, F0 = self.branch, self.F_last
         locate = self.locate_events
-        # Row k holds [p, ρ, F]: x_k = p + w ρ and F the load at the end of
-        # step k, so one matvec Q @ row_k = Φ x_k + g F_{k+1} gives the next
-        # predictor; the states are assembled from the rows after the loop.
-        R = np.empty((ns + 1, N + 2))
-        R[0, :N], R[0, N] = self.x, 0.0
-        R[:ns, N + 1] = F
+        # Row k: [p_k, ρ_k, F_k, F_{k+1}] with [u, v]_k = p_k + w_s ρ_k; the
+        # states are assembled from the rows after the loop.
+        R = np.empty((ns + 1, n2 + 3))
+        R[0, :n2], R[0, n2] = self._split_row(self.x)
+        R[0, n2 + 1] = F0
+        R[1:, n2 + 1] = F
+        R[:ns, n2 + 2] = F
+        R[ns, n2 + 2] = F[-1]
         xk_phi, xk_dphi = float(self.x[ip]), float(self.x[iv])
         fric = np.empty(ns, dtype=np.int8)
         for k in range(ns):
             row = R[k + 1]
-            np.dot(Q, R[k], out=row[:N])
+            np.dot(Q, R[k], out=row[:n2])
             pp, pv = float(row[ip]), float(row[iv])
             j, s = branch
             kj = kk[j]
@@ -164,22 +189,28 @@ class HingeStepper:
             if 1e-9 < th < 1 - 1e-9:
                 self.events += 1
                 dF = F1 - F0
-                xk = R[k, :N] + w * R[k, N]
+                prev = R[k]
+                xk = self._full(prev[:n2] + ws * prev[n2], F0, float(prev[n2]))
                 # the load is linear across the step (first-order hold of the samples)
                 x1, (j, s) = _split(p_, self.k_ref, self.M, self.C, self.K, self.e, self.load, self.h, th,
                                     xk, 0.0, lambda t, F0=F0, dF=dF: F0 + dF * (t / self.h),
                                     branch, ip, iv)
-                row[:N], row[N] = x1, 0.0       # the state itself, no residual left to add
+                self.F_last = F1
+                row[:n2], rho = self._split_row(x1)
+                row[n2] = rho
                 xk_phi, xk_dphi = float(x1[ip]), float(x1[iv])
             else:
-                row[N] = rho
-                self.rho = rho
+                row[n2] = rho
                 xk_phi, xk_dphi = ph, pv + wv * rho
+            self.rho = rho
             branch = (j, s)
             fric[k] = s
             F0 = F1
         #: friction state (slip +1 / −1, stick 0) at the end of every step of the last run
         self.last_friction = fric
-        X = R[1:, :N] + np.outer(R[1:, N], w)
+        S = R[1:, :n2] + np.outer(R[1:, n2], ws)
+        X = np.empty((ns, 3 * self.n))
+        X[:, :n2] = S
+        X[:, n2:] = S @ self._Aa.T + np.outer(F, self._aF) + np.outer(R[1:, n2], self._arho)
         self.x, self.branch, self.F_last = X[-1].copy(), branch, F0
         return X

@@ -30,6 +30,8 @@ are refused with the fin.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +53,31 @@ TRIP_CHECK_SAMPLES = 256
 
 #: extras of the single-DOF rig that have no meaning on the fin
 _REFUSED_EXTRAS = ("cubic_stiffness", "quadratic_damping", "hysteresis", "wing_mode")
+
+
+_BLAS: list | None = None
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """OpenBLAS on one thread while a block is stepped. The stepper's
+    products are small (a 82 x 85 matvec per sample, a block x 82 x 41 product
+    per block); threaded, OpenBLAS's spinning threads made them 3-30x slower
+    on the 2-core machine under load (measured: 27 k against 72 k steps/s).
+    ``identify.blas.single_threaded_blas`` does the same but lists the loaded
+    libraries on every call (0.6 ms); they are listed once here."""
+    global _BLAS
+    if _BLAS is None:
+        from identify.blas import _loaded_openblas
+        _BLAS = _loaded_openblas()
+    before = [int(get()) for _, get in _BLAS]
+    for set_, _ in _BLAS:
+        set_(1)
+    try:
+        yield
+    finally:
+        for (set_, _), n in zip(_BLAS, before):
+            set_(n)
 
 
 def fin_hinge(cfg: RigConfig) -> HingeParams:
@@ -143,7 +170,8 @@ class FinRigPhysics(RigPhysics):
         n = int(n_samples)
         if n < 0:
             raise ValueError(f"n_samples must be >= 0, got {n}")
-        truth = self._simulate(n)
+        with one_blas_thread():
+            truth = self._simulate(n)
         si = {"force": truth["force_n"], "displacement": truth["tip_w"],
               "acceleration": truth["tip_a"], "drive": truth["generator_v"],
               "current": truth["coil_current_a"]}
