@@ -143,3 +143,22 @@ def test_hinge_mode_frequency_rises_with_level(tmp_path, model):
     assert fn[0] < fn[1] < fn[2] < f_k1, fn
     # each step up is well beyond the fit's scatter (a few Hz)
     assert min(np.diff(fn)) > 5.0, fn
+
+
+def test_a_broken_limit_on_the_fin_rig_stops_the_drive(tmp_path):
+    """The rig's safety is the same on the fin: 10 N at the first mode puts
+    ~1000 m/s^2 on the tip, past a 50 m/s^2 acceleration limit; the run
+    stops (exit 3), the drive goes off and the run file says incomplete."""
+    plan = tmp_path / "ss.toml"
+    plan.write_text('kind = "stepped-sine"\nlevel_units = "N"\nfrequencies_hz = [61.3]\nlevels = [10.0]\n'
+                    'dwell_s = 1.0\nsettle_s = 0.2\n[limits]\npeak_acceleration_m_s2 = 50.0\n')
+    cfg = tmp_path / "fin.sim.toml"
+    cfg.write_text(LINEAR_TOML)
+    out = tmp_path / "stop.h5"
+    r = subprocess.run([RIGCTL, "run", str(plan), "--sim", "--fast", "--sim-config", str(cfg),
+                        "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 3, r.stdout + r.stderr
+    text = r.stdout + r.stderr
+    assert "peak acceleration" in text and "generator output off" in text and "amplifier disabled" in text
+    with h5py.File(out, "r") as f:
+        assert not bool(f["runs/run001"].attrs["complete"])
