@@ -219,3 +219,25 @@ def test_bad_fin_config_is_one_line_naming_the_key(tmp_path, text, words):
     assert "\n" not in msg and str(tmp_path / "fin.toml") in msg
     for w in words:
         assert w in msg, msg
+
+
+@pytest.mark.parametrize("d, vpp", [({}, 0.4), ({"hinge": {"Fc": 0.0}}, 2.0)])
+def test_the_models_simulation_under_the_measured_force_is_the_rigs_response(d, vpp):
+    """What ``explain --baseline FIN_MODEL`` relies on: the force sensor's
+    force fed to ``newmark.simulate`` on the reduced model (the shaker left
+    out) gives the rig's hinge rotation to 1e-5 and its tip acceleration to
+    1 % of its peak, through stick-slip (paper hinge) and the stops (Fc = 0)."""
+    from rigctl.sim.fin_structure import rest_state
+    ph = FinRigPhysics(RigConfig.from_dict(d))
+    ph.set_amplifier(True, 10.0)
+    ph.set_drive("SIN", 60.0, vpp)
+    n = int(0.3 * FS)
+    o = ph.advance(n, with_truth=True)
+    m, N = ph.rig.model, ph.rig.n
+    xr = rest_state(ph.rig, ph.hinge)
+    x0 = np.concatenate([xr[:m.n], xr[N:N + m.n], xr[2 * N:2 * N + m.n]])
+    t = np.arange(n) / FS
+    r = simulate(m, ph.hinge, lambda tt: np.interp(tt, t, o["force_n"]), 1 / FS, n - 1, x0=x0)
+    assert r.events > 20 and r.events == ph.events
+    assert np.abs(r.phi - o["phi"]).max() < 1e-5 * np.abs(o["phi"]).max()
+    assert np.abs(r.ydd[:, 0] - o["tip_a"]).max() < 0.01 * np.abs(o["tip_a"]).max()
