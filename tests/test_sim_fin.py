@@ -241,3 +241,21 @@ def test_the_models_simulation_under_the_measured_force_is_the_rigs_response(d, 
     assert r.events > 20 and r.events == ph.events
     assert np.abs(r.phi - o["phi"]).max() < 1e-5 * np.abs(o["phi"]).max()
     assert np.abs(r.ydd[:, 0] - o["tip_a"]).max() < 0.01 * np.abs(o["tip_a"]).max()
+
+
+def test_free_fin_hangs_on_its_suspension_with_its_own_modes():
+    """fixed = false: the three rigid-body modes at suspension_hz, the elastic
+    ones the free model's; the dwell FRF is the free fin's accelerance."""
+    from rigctl.sim.fin_structure import suspension
+    ph = FinRigPhysics(RigConfig.from_dict({**LINEAR, "fin": {"fixed": False, "suspension_hz": 2.0}}))
+    fm = ph.rig.model
+    Ks = fm.K(K2) + suspension(fm, K2, 2.0)
+    import scipy.linalg as la
+    f = np.sqrt(np.abs(la.eigh(Ks, fm.M, eigvals_only=True)[:5])) / (2 * np.pi)
+    assert np.allclose(f[:3], 2.0, rtol=1e-5)
+    assert np.allclose(f[3:5], fm.frequencies_hz(K2, 2), rtol=1e-9)
+    ph.set_amplifier(True, 10.0)
+    fz = float(f[3])
+    H, _ = _dwell(ph, fz, 0.05, settle_s=0.8)
+    C = fm.C + 0.02 * np.outer(fm.e, fm.e)
+    assert abs(H / accelerance(fm.M, C, Ks, fm.b_tip, fz) - 1) < 5e-3
