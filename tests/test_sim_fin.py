@@ -118,17 +118,47 @@ def test_amplifier_off_means_no_current_and_no_drive():
     assert np.ptp(off["tip_w"][-2000:]) < 0.2 * np.ptp(on["tip_w"])
 
 
-def test_over_current_trips_the_amplifier():
+def test_current_limit_holds_the_current_then_trips():
+    """20 V DC on the 2 ohm coil asks 10 A of a 1 A limit (far more than the
+    back-EMF of the moving fin takes back): the amplifier holds 1 A (a
+    current source) and trips after 20 ms at it, then the current is 0."""
     cfg = RigConfig.from_dict({**LINEAR, "amplifier": {"current_limit_a": 1.0}})
     ph = FinRigPhysics(cfg)
     ph.set_amplifier(True, 10.0)
-    ph.set_drive("DC", 0.0, 0.0, offset_v=0.5)      # 5 V on the 2 ohm coil: 2.5 A
+    ph.set_drive("DC", 0.0, 0.0, offset_v=2.0)
     o = ph.advance(int(0.2 * FS), with_truth=True)
     assert ph.amplifier_state()["fault"] == "over_current"
-    i_trip = int(np.flatnonzero(o["coil_current_a"] != 0.0)[-1])
-    # 20 ms above the limit, checked every 256 samples (5 ms)
-    assert 0.02 * FS <= i_trip <= 0.02 * FS + 3 * 256
-    assert np.all(o["coil_current_a"][i_trip + 1:] == 0.0)
+    I = o["coil_current_a"]
+    held = np.flatnonzero(I == 1.0)
+    assert held.size and np.all(np.abs(I) <= 1.0)
+    i_trip = int(np.flatnonzero(I != 0.0)[-1])
+    assert abs((i_trip - held[0]) - 0.02 * FS) <= 2, (held[0], i_trip)
+    assert np.all(I[held[0]:i_trip + 1] == 1.0)
+    assert np.all(I[i_trip + 1:] == 0.0)
+    assert ph.event_counts.get("trip_over_current") == 1
+
+
+def test_current_limit_releases_on_a_sine():
+    """A 60 Hz sine that needs 1.5x the limit at its peaks: held at +limit and
+    -limit in turn, free between (the hold ends when the command falls below
+    R*I_lim + Bl*v, as on the hinge rig), never tripping (no 20 ms at the limit)."""
+    cfg = RigConfig.from_dict({**LINEAR, "amplifier": {"current_limit_a": 0.25}})
+    ph = FinRigPhysics(cfg)
+    ph.set_amplifier(True, 10.0)
+    ph.set_drive("SIN", 60.0, 0.1)
+    free = ph.advance(int(0.3 * FS), with_truth=True)
+    peak = np.abs(free["coil_current_a"][-5000:]).max()
+    ph2 = FinRigPhysics(RigConfig.from_dict({**LINEAR, "amplifier": {"current_limit_a": peak / 1.5}}))
+    ph2.set_amplifier(True, 10.0)
+    ph2.set_drive("SIN", 60.0, 0.1)
+    o = ph2.advance(int(0.3 * FS), with_truth=True)
+    I = o["coil_current_a"][-5000:]
+    assert ph2.amplifier_state()["fault"] is None
+    assert np.abs(I).max() <= peak / 1.5 * (1 + 1e-12)
+    at = np.mean(np.abs(I) == peak / 1.5)
+    assert 0.05 < at < 0.95, at
+    assert np.any(I == peak / 1.5) and np.any(I == -peak / 1.5)
+    assert ph2.event_counts.get("clamp+", 0) >= 10 and ph2.event_counts.get("release", 0) >= 10
 
 
 def test_truncated_mode_is_in_the_rig_not_in_the_model():

@@ -58,6 +58,8 @@ class HingeStepper:
         self.x = np.zeros(3 * n) if x0 is None else np.array(x0, float)
         self.rho = 0.0
         self.last_friction = np.zeros(0, dtype=np.int8)
+        self.last_region = np.zeros(0, dtype=np.int8)
+        self.last_rho = np.zeros(0)
         self.branch = self._initial_branch()
         if x0 is None or not np.any(self.x[2 * n:]):
             self.x[2 * n:] = self._consistent_acceleration(self.x, self.F_last)
@@ -117,13 +119,24 @@ class HingeStepper:
         rhs = self.load * F - self.C @ v - self.K @ u - self.e * self.rho
         return np.linalg.solve(self.M, rhs)
 
-    def restart(self, x, F: float | None = None):
-        """Continue from state x (e.g. after the input system changed): the
-        acceleration is made consistent with the current load and ρ."""
+    def restart(self, x, F: float | None = None, branch=None, rho: float | None = None):
+        """Continue from state x (e.g. after the input system changed), in
+        ``branch`` with residual ``rho`` if given (else the current ones):
+        the acceleration is made consistent with the load F and ρ."""
         self.x = np.array(x, float)
         if F is not None:
             self.F_last = float(F)
+        if branch is not None:
+            self.branch = (int(branch[0]), int(branch[1]))
+        if rho is not None:
+            self.rho = float(rho)
         self.x[2 * self.n:] = self._consistent_acceleration(self.x, self.F_last)
+
+    def set_load(self, F: float):
+        """The load at the current instant changed (a new drive setting): the
+        acceleration follows it, the state does not."""
+        if float(F) != self.F_last:
+            self.restart(self.x, F=F)
 
     @property
     def stuck(self) -> bool:
@@ -164,6 +177,7 @@ class HingeStepper:
         R[ns, n2 + 2] = F[-1]
         xk_phi, xk_dphi = float(self.x[ip]), float(self.x[iv])
         fric = np.empty(ns, dtype=np.int8)
+        regs = np.empty(ns, dtype=np.int8)
         for k in range(ns):
             row = R[k + 1]
             np.dot(Q, R[k], out=row[:n2])
@@ -205,9 +219,14 @@ class HingeStepper:
             self.rho = rho
             branch = (j, s)
             fric[k] = s
+            regs[k] = j
             F0 = F1
         #: friction state (slip +1 / −1, stick 0) at the end of every step of the last run
         self.last_friction = fric
+        #: stiffness region (0, 1, 2) at the end of every step of the last run
+        self.last_region = regs
+        #: hinge residual ρ at the end of every step of the last run
+        self.last_rho = R[1:, n2].copy()
         S = R[1:, :n2] + np.outer(R[1:, n2], ws)
         X = np.empty((ns, 3 * self.n))
         X[:, :n2] = S

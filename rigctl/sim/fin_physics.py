@@ -18,11 +18,13 @@ adds ``phi``, ``phi_dot``, ``phi_ddot`` (also as ``theta*``), ``tip_w``,
 ``tip_a``, ``force_n``, ``generator_v``, ``amplifier_v``,
 ``coil_current_a``, ``armature_m``, ``stuck``.
 
-Differences from the single-DOF rig's electrics: the amplifier's current
-limit is not a foldback regime here. A coil current above the limit for
-``overcurrent_trip_s`` trips the over-current fault (checked every
-``TRIP_CHECK_SAMPLES``, so up to 5 ms late) but the current is not clamped
-meanwhile. Of the extra physics, ``sensor_delay`` and ``stiffness_drift``
+Electrics as on the single-DOF rig: the amplifier is a voltage source
+until the coil current reaches its limit, then a current source at the
+limit (the coil current held, Bl*I on the armature) until the command
+would drive the current back below it; held for ``overcurrent_trip_s``
+the over-current fault latches and the output relay opens (I = 0). These
+regime changes are taken at the first sample past them (not located
+inside the sample interval as the hinge rig's are). Of the extra physics, ``sensor_delay`` and ``stiffness_drift``
 (of K1, K2, K3, per block) apply; the other extras are hinge-rig terms
 (cubic stiffness, quadratic damping, Bouc–Wen, the lumped wing mode) and
 are refused with the fin.
@@ -44,11 +46,12 @@ from .extra_physics import drift_scale
 from .fin_structure import build_fin_rig, rest_state
 from .physics import RigPhysics
 from .physics_generator import FunctionGenerator
-from .physics_linear import ELEC_FREE, ELEC_OFF
+from .physics_linear import ELEC_CLAMP_NEG, ELEC_CLAMP_POS, ELEC_FREE, ELEC_OFF
 from .sensors import SensorChain
 from .shaker import Amplifier
 
-#: samples between over-current checks (~5 ms at 51.2 kS/s)
+#: samples stepped before the electrical regime is checked (a regime change
+#: inside them is found and the rest re-stepped from the sample it happens)
 TRIP_CHECK_SAMPLES = 256
 
 #: extras of the single-DOF rig that have no meaning on the fin
@@ -103,6 +106,9 @@ def check_fin_config(cfg: RigConfig) -> HingeParams:
     return fin_hinge(cfg)
 
 
+_MODES = (ELEC_OFF, ELEC_FREE, ELEC_CLAMP_POS, ELEC_CLAMP_NEG)
+
+
 class FinRigPhysics(RigPhysics):
     """``RigPhysics`` interface (controls, sensors, overload flags are
     inherited) on the coupled fin."""
@@ -118,33 +124,57 @@ class FinRigPhysics(RigPhysics):
         self.sensors = SensorChain(cfg, np.random.default_rng(seeds[1]))
         self.rig = rig = build_fin_rig(cfg, self.hinge)
         x0 = rest_state(rig, self.hinge)
-        self._on = HingeStepper(rig.M, rig.C, rig.K, rig.e, rig.load, self.hinge, self.h, x0=x0)
-        self._off = HingeStepper(rig.M, rig.C_off, rig.K, rig.e, 0.0 * rig.load, self.hinge, self.h, x0=x0)
-        self._stepper = self._off
+        mk = lambda C, load: HingeStepper(rig.M, C, rig.K, rig.e, load, self.hinge, self.h, x0=x0)
+        clamp = mk(rig.C_clamp, rig.load_clamp)
+        # one stepper per electrical regime (clamp+ and clamp- share theirs)
+        self._steppers = {ELEC_FREE: mk(rig.C, rig.load), ELEC_OFF: mk(rig.C_off, 0.0 * rig.load),
+                          ELEC_CLAMP_POS: clamp, ELEC_CLAMP_NEG: clamp}
+        self._elec = ELEC_OFF
+        self._stepper = self._steppers[ELEC_OFF]
         self._scale = 1.0
         self._sample = 0
-        self._over_samples = 0
+        self._clamp_samples = 0
         self._trip_samples = max(1, int(round(cfg.amplifier.overcurrent_trip_s * self.fs)))
+        self.I_lim = float(cfg.amplifier.current_limit_a)
         self.event_counts: dict[str, int] = {}
         self.chatter_intervals = 0
         self._sync_elec()
 
     # ------------------------------------------------------------ electrics
 
+    def _mode_load(self, mode: str, v: float) -> float:
+        """The stepper's load in ``mode`` with the amplifier commanding v."""
+        if mode == ELEC_FREE:
+            return v
+        if mode == ELEC_CLAMP_POS:
+            return self.I_lim
+        if mode == ELEC_CLAMP_NEG:
+            return -self.I_lim
+        return 0.0
+
+    def _switch(self, mode: str, x, branch, rho: float, v: float = 0.0):
+        """Continue in electrical regime ``mode`` from state x (at a sample):
+        the coil current is 0 with the relay open, at the limit when clamped."""
+        x = np.array(x, float)
+        iq = self.rig.n + self.rig.i_q
+        if mode == ELEC_OFF:
+            x[iq] = 0.0
+        elif mode in (ELEC_CLAMP_POS, ELEC_CLAMP_NEG):
+            x[iq] = self._mode_load(mode, v)
+        if mode not in (ELEC_CLAMP_POS, ELEC_CLAMP_NEG):
+            self._clamp_samples = 0
+        st = self._steppers[mode]
+        st.restart(x, F=self._mode_load(mode, v), branch=branch, rho=rho)
+        self._elec, self._stepper = mode, st
+
     def _sync_elec(self):
-        """Swap the stepper when the output relay opens or closes; the state
-        carries over (the coil current drops to 0 when it opens)."""
-        want = self._on if self.amplifier.active else self._off
-        old = self._stepper
-        if want is old:
-            return
-        x = old.x.copy()
-        if want is self._off:
-            x[self.rig.n + self.rig.i_q] = 0.0
-            self._over_samples = 0
-        want.branch, want.rho = old.branch, old.rho
-        want.restart(x, F=0.0)
-        self._stepper = want
+        """Between blocks: the regime follows the amplifier's output relay."""
+        if not self.amplifier.active and self._elec != ELEC_OFF:
+            st = self._stepper
+            self._switch(ELEC_OFF, st.x, st.branch, st.rho)
+        elif self.amplifier.active and self._elec == ELEC_OFF:
+            st = self._stepper
+            self._switch(ELEC_FREE, st.x, st.branch, st.rho)
 
     # ------------------------------------------------------------ properties
 
@@ -156,13 +186,12 @@ class FinRigPhysics(RigPhysics):
                     coil_current_a=float(x[n + rig.i_q]), armature_m=float(x[rig.i_xa]),
                     tip_w_m=float(rig.tip @ x[:n]), tip_velocity_m_s=float(rig.tip @ x[n:2 * n]),
                     stuck=self._stepper.stuck, region=int(self._stepper.branch[0]),
-                    electrical=ELEC_FREE if self._stepper is self._on else ELEC_OFF,
-                    stiffness_scale=self._scale, structure="fin")
+                    electrical=self._elec, stiffness_scale=self._scale, structure="fin")
 
     @property
     def events(self) -> int:
         """Hinge events located so far (break points, reversals, stick/slip)."""
-        return self._on.events + self._off.events
+        return sum(st.events for st in {id(s): s for s in self._steppers.values()}.values())
 
     # --------------------------------------------------------------- advance
 
@@ -183,50 +212,65 @@ class FinRigPhysics(RigPhysics):
     def _simulate(self, n: int) -> dict:
         rig = self.rig
         N = rig.n
+        iq, iva = N + rig.i_q, N + rig.i_xa
         ug = self.generator.take(n)
         self._sync_elec()
         self._update_drift()
         V = self.amplifier.command(ug)
-        X = np.empty((n, 3 * N))
-        v_amp = np.zeros(n)
-        stuck = np.zeros(n, dtype=bool)
-        # sample k is the state at t_k; a step from k to k+1 takes V[k+1]
-        if n:
-            X[0] = self._stepper.x
-            stuck[0] = self._stepper.stuck
+        R_coil, Bl = self.config.shaker.coil_resistance_ohm, self.config.shaker.force_factor_n_per_a
+        # sample k is the state at t_k; the step from k to k+1 takes the load at
+        # k+1; row n is the next block's first sample (the stepper's state after)
+        Xa = np.empty((n + 1, 3 * N))
+        Xa[0] = self._stepper.x
+        stuck = np.empty(n + 1, dtype=bool)
+        stuck[0] = self._stepper.stuck
+        code = np.empty(n + 1, dtype=np.int8)        # index into _MODES of every sample
+        code[0] = _MODES.index(self._elec)
         pos = 0
-        while pos < n - 1:
-            st = self._stepper
-            m = min(n - 1 - pos, TRIP_CHECK_SAMPLES)
-            on = st is self._on
-            st.F_last = float(V[pos]) if on else 0.0
-            v_amp[pos] = V[pos] if on else 0.0
-            X[pos + 1:pos + 1 + m] = st.run(V[pos + 1:pos + 1 + m] if on else np.zeros(m))
-            stuck[pos + 1:pos + 1 + m] = st.last_friction == 0
-            if on:
-                v_amp[pos + 1:pos + 1 + m] = V[pos + 1:pos + 1 + m]
-                self._watch_current(X[pos + 1:pos + 1 + m, N + rig.i_q])
-                if not self.amplifier.active:
-                    V[pos + 1 + m:] = 0.0
-            pos += m
-        if n and self._stepper is self._on:
-            v_amp[n - 1] = V[n - 1]
-        # the step into the next block's first sample
-        if n:
-            st = self._stepper
-            on = st is self._on
-            st.F_last = float(V[n - 1]) if on else 0.0
-            st.run(np.array([V[n] if on else 0.0]))
+        while pos < n:
+            mode, st = self._elec, self._stepper
+            m = min(n - pos, TRIP_CHECK_SAMPLES)
+            if mode == ELEC_FREE:
+                st.set_load(float(V[pos]))
+                Xs = st.run(V[pos + 1:pos + 1 + m])
+            else:
+                Xs = st.run(np.full(m, self._mode_load(mode, 0.0)))
+            k, new = self._regime_change(mode, Xs, V[pos + 1:pos + 1 + m], R_coil, Bl, iq, iva)
+            last = m if k is None else k + 1
+            Xa[pos + 1:pos + 1 + last] = Xs[:last]
+            stuck[pos + 1:pos + 1 + last] = st.last_friction[:last] == 0
+            code[pos + 1:pos + 1 + last] = _MODES.index(mode)
+            if mode in (ELEC_CLAMP_POS, ELEC_CLAMP_NEG):
+                self._clamp_samples += last
+            if k is None:
+                pos += m
+                continue
+            s = pos + 1 + k                          # the first sample in the new regime
+            if new == ELEC_OFF:
+                self.amplifier.trip("over_current")
+                self._count("trip_over_current")
+            else:
+                self._count(new if new != ELEC_FREE else "release")
+            self._switch(new, Xs[k], (int(st.last_region[k]), int(st.last_friction[k])),
+                         float(st.last_rho[k]), float(V[s]))
+            Xa[s] = self._stepper.x
+            code[s] = _MODES.index(new)
+            pos = s
         self._sample += n
         self.event_counts["hinge"] = self.events
+        X = Xa[:n]
+        I = X[:, iq]
+        c = code[:n]
+        v_amp = np.where(c == 1, V[:n], 0.0)
+        held = c >= 2
+        v_amp[held] = R_coil * I[held] + Bl * X[held, iva]   # what holds the current at the limit
         amp = self.amplifier
-        I = X[:, N + rig.i_q]
         if n:
             amp.current_a = float(I[-1])
             amp.voltage_v = float(v_amp[-1])
             amp.update_thermal(I, self.h)
             self._sync_elec()
-            if self._stepper is self._off:
+            if self._elec == ELEC_OFF:
                 amp.current_a = amp.voltage_v = 0.0
         u, v, a = X[:, :N], X[:, N:2 * N], X[:, 2 * N:]
         ip = self._stepper.ip
@@ -235,20 +279,34 @@ class FinRigPhysics(RigPhysics):
             theta=u[:, ip].copy(), theta_dot=v[:, ip].copy(), theta_ddot=a[:, ip].copy(),
             tip_w=u @ rig.tip, tip_a=a @ rig.tip, force_n=rig.stinger_force(X),
             generator_v=ug[:n].copy(), amplifier_v=v_amp, coil_current_a=I.copy(),
-            armature_m=u[:, rig.i_xa].copy(), stuck=stuck,
+            armature_m=u[:, rig.i_xa].copy(), stuck=stuck[:n],
         )
 
-    def _watch_current(self, I: np.ndarray):
-        """Over-current: the limit exceeded continuously for the trip time latches."""
-        over = np.abs(I) > self.config.amplifier.current_limit_a
-        if over.all():
-            self._over_samples += over.size
-        else:
-            self._over_samples = int(over.size - 1 - np.flatnonzero(~over)[-1])
-        if self._over_samples >= self._trip_samples:
-            self.amplifier.trip("over_current")
-            self._count("trip_over_current")
-            self._sync_elec()
+    def _regime_change(self, mode, Xs, Vs, R_coil, Bl, iq, iva):
+        """(index into Xs, new regime) of the first sample that leaves ``mode``, or (None, mode).
+
+        Free: the coil current beyond the limit -> clamped there. Clamped: the
+        command no longer drives the current to the limit (V below R*I_lim + Bl*v
+        at +I_lim) -> free; or the limit held for the trip time -> over-current
+        trip, output off."""
+        if mode == ELEC_FREE:
+            over = np.flatnonzero(np.abs(Xs[:, iq]) > self.I_lim)
+            if over.size == 0:
+                return None, mode
+            k = int(over[0])
+            return k, ELEC_CLAMP_POS if Xs[k, iq] > 0 else ELEC_CLAMP_NEG
+        if mode in (ELEC_CLAMP_POS, ELEC_CLAMP_NEG):
+            sgn = 1.0 if mode == ELEC_CLAMP_POS else -1.0
+            need = sgn * R_coil * self.I_lim + Bl * Xs[:, iva]
+            rel = np.flatnonzero(sgn * (Vs - need) < 0.0)
+            k_rel = int(rel[0]) if rel.size else None
+            k_trip = self._trip_samples - self._clamp_samples - 1
+            if 0 <= k_trip < Xs.shape[0] and (k_rel is None or k_trip < k_rel):
+                return k_trip, ELEC_OFF
+            if k_trip < 0:
+                return 0, ELEC_OFF
+            return (k_rel, ELEC_FREE) if k_rel is not None else (None, mode)
+        return None, mode
 
     def _update_drift(self):
         cfg = self.config.extra.stiffness_drift
@@ -260,5 +318,5 @@ class FinRigPhysics(RigPhysics):
         self._scale = s
         p = self.hinge
         scaled = p.replace(K1=p.K1 * s, K2=p.K2 * s, K3=p.K3 * s)
-        self._on.set_hinge(scaled)
-        self._off.set_hinge(scaled)
+        for st in {id(x): x for x in self._steppers.values()}.values():
+            st.set_hinge(scaled)

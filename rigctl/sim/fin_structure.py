@@ -13,7 +13,9 @@ the trapezoidal rule would the first-order circuit):
 
 Bl q̇ / Bl ẋ_a is a gyroscopic (power-conserving) coupling: C is not
 symmetric. With the amplifier off the output relay is open: I = 0 and no
-Bl coupling (``C_off``, zero load).
+Bl coupling (``C_off``, zero load). At the current limit the amplifier is
+a current source: I held at ±I_lim (q̈ = 0, ``C_clamp``) and Bl·I on the
+armature (``load_clamp``).
 
 The rig's fin is the model's plus its concealed effects (``FinConfig``):
 more modes of B, a linear spring on φ, a discrete damper at a point.
@@ -44,6 +46,8 @@ class FinRig:
     M: np.ndarray
     C: np.ndarray            # amplifier on
     C_off: np.ndarray        # output relay open
+    C_clamp: np.ndarray      # at the current limit: the coil current held (q̈ = 0)
+    load_clamp: np.ndarray   # the held current's load vector (Bl on the armature)
     K: np.ndarray
     e: np.ndarray
     load: np.ndarray         # the amplifier voltage's load vector
@@ -120,11 +124,17 @@ def build_fin_rig(cfg: RigConfig, hinge: HingeParams) -> FinRig:
     Bl = sh.force_factor_n_per_a
     C[ia, iq] = -Bl                                # Lorentz force Bl*I on the armature
     C[iq, ia] = Bl                                 # back-EMF Bl*v in the coil
+    # at the limit the amplifier is a current source: I = q̇ is held, no coil
+    # equation and no back-EMF; the armature feels Bl*I
+    C_clamp = C_off.copy()
+    C_clamp[iq, iq] = 0.0
+    load_clamp = np.zeros(n)
+    load_clamp[ia] = Bl
     e = np.zeros(n)
     e[:nf] = model.e
     load = np.zeros(n)
     load[iq] = 1.0
-    return FinRig(model, M, C, C_off, K, e, load, b, ia, iq, k_st, c_st)
+    return FinRig(model, M, C, C_off, C_clamp, load_clamp, K, e, load, b, ia, iq, k_st, c_st)
 
 
 def rest_state(rig: FinRig, hinge: HingeParams) -> np.ndarray:
