@@ -24,10 +24,10 @@ limit (the coil current held, Bl*I on the armature) until the command
 would drive the current back below it; held for ``overcurrent_trip_s``
 the over-current fault latches and the output relay opens (I = 0). These
 regime changes are taken at the first sample past them (not located
-inside the sample interval as the hinge rig's are). Of the extra physics, ``sensor_delay`` and ``stiffness_drift``
-(of K1, K2, K3, per block) apply; the other extras are hinge-rig terms
-(cubic stiffness, quadratic damping, Bouc–Wen, the lumped wing mode) and
-are refused with the fin.
+inside the sample interval as the hinge rig's are). Of the extra physics,
+``sensor_delay`` and ``stiffness_drift`` (of K1, K2, K3, per block)
+apply; the other extras are hinge-rig terms (cubic stiffness, quadratic
+damping, Bouc–Wen, the lumped wing mode) and are refused with the fin.
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ from .shaker import Amplifier
 
 #: samples stepped before the electrical regime is checked (a regime change
 #: inside them is found and the rest re-stepped from the sample it happens)
-TRIP_CHECK_SAMPLES = 256
+REGIME_CHECK_SAMPLES = 256
 
 #: extras of the single-DOF rig that have no meaning on the fin
 _REFUSED_EXTRAS = ("cubic_stiffness", "quadratic_damping", "hysteresis", "wing_mode")
@@ -229,7 +229,7 @@ class FinRigPhysics(RigPhysics):
         pos = 0
         while pos < n:
             mode, st = self._elec, self._stepper
-            m = min(n - pos, TRIP_CHECK_SAMPLES)
+            m = min(n - pos, REGIME_CHECK_SAMPLES)
             if mode == ELEC_FREE:
                 st.set_load(float(V[pos]))
                 Xs = st.run(V[pos + 1:pos + 1 + m])
