@@ -1,0 +1,434 @@
+"""``identify explain REC --baseline FIN.toml``: the recording against the
+coupled nonlinear fin.
+
+The fin is simulated under the recorded tip force (identify.fin.newmark,
+``OVERSAMPLE`` steps per sample) and compared with the recorded tip
+displacement and acceleration. The misfit is the recorded minus simulated
+response, both channels through the same band, each scaled by the
+baseline's misfit on it so both count alike. A candidate from the fin
+catalogue (identify.physics.structural.FIN_TERMS) gives columns: how the
+response changes per unit of its parameter, from the tangent-linear model
+along the baseline trajectory (one simulation per candidate) or, for
+sensor effects and a truncated mode, from the outputs and the force. The
+columns enter linearly (at most one grid-searched parameter set), so a
+candidate is one regression of the misfit; the held-out rule, the
+sign-flip significance test and backward elimination are those of the
+single-DOF engine (explain.search): units are blocks of the record, cut
+into folds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..errors import RecordingError
+from ..physics.structural import FIN_TERMS, FinTerm
+from .search import MAX_FOLDS, MAX_P, MIN_GAIN, Trial, sign_flip_p, solve_normal
+
+#: Newmark steps per recorded sample (the force is interpolated linearly).
+OVERSAMPLE = 2
+#: Statistical units (blocks of the record).
+N_BLOCKS = 16
+#: Analysis band: up to this share of the sample rate (the anti-alias range).
+LOWPASS_SHARE = 0.4
+#: Below this the record's start from rest and any sensor drift are left out.
+HIGHPASS_HZ = 5.0
+#: Samples left out at each end (filter edges), share of the record.
+EDGE_SHARE = 0.02
+#: Damping ratios tried at the best frequency of a truncated mode.
+MODE_DAMPING = (0.005, 0.01, 0.02, 0.05)
+CHANNELS = ("displacement", "acceleration")
+
+
+@dataclass
+class FinSim:
+    """The matrices an exact re-simulation uses, and the terms acting on
+    its outputs (a truncated mode, a sensor delay)."""
+    M: np.ndarray
+    C: np.ndarray
+    Ks: np.ndarray
+    e: np.ndarray
+    b_tip: np.ndarray
+    output_terms: list = field(default_factory=list)
+
+
+class FinContext:
+    """The recording and the baseline simulation, as the terms see them."""
+
+    def __init__(self, rec, spec, model):
+        ch = rec.channels
+        missing = [c for c in ("force",) + CHANNELS if c not in ch]
+        if missing:
+            raise RecordingError(rec.source, f"a fin recording needs channels force, displacement and "
+                                 f"acceleration (tip force [N], tip w [m], tip w acceleration [m/s^2]); "
+                                 f"it lacks {', '.join(missing)}")
+        self.rec, self.spec, self.model, self.hinge = rec, spec, model, spec.hinge
+        self.fs = float(rec.sample_rate_hz)
+        self.n = len(ch["force"])
+        if self.n < 20 * N_BLOCKS:
+            raise RecordingError(rec.source, f"{self.n} samples are too few for the fin comparison "
+                                 f"(expected at least {20 * N_BLOCKS})")
+        self.h = 1.0 / (OVERSAMPLE * self.fs)
+        self.lowpass_hz = LOWPASS_SHARE * self.fs
+        rec_ch = {c: _undo_latency(rec, c) for c in ("force",) + CHANNELS}
+        self.force = rec_ch["force"]
+        if not np.all(np.isfinite(self.force)):
+            raise RecordingError(rec.source, "channel 'force' holds non-finite samples")
+        self.n_steps = OVERSAMPLE * (self.n - 1)
+        ts = np.arange(self.n) / self.fs
+        self.t_steps = self.h * np.arange(self.n_steps + 1)
+        self.F_steps = np.interp(self.t_steps, ts, self.force)
+        self.time_s = rec.start_time_s + ts
+        self.y_rec = self._band(np.column_stack([rec_ch[c] for c in CHANNELS]))
+        sim = self.baseline_sim()
+        res = self._simulate(sim)
+        self.phi, self.dphi = res.phi, res.dphi
+        from ..fin.tangent import branches
+        self.kinds = branches(self.hinge, self.phi, self.dphi)
+        a_tip = res.ydd[:, 0]
+        # Newmark's velocity update is the trapezoid rule on the acceleration.
+        self.tip_velocity = np.concatenate([[0.0], np.cumsum(0.5 * self.h * (a_tip[1:] + a_tip[:-1]))])
+        self.y_sim = self.process(res.y[:, 0], a_tip)
+        edge = max(int(EDGE_SHARE * self.n), 20)
+        self.keep = np.zeros(self.n, bool)
+        self.keep[edge:self.n - edge] = True
+        r0 = (self.y_rec - self.y_sim)[self.keep]
+        self.scale = 1.0 / np.maximum(np.sqrt(np.mean(r0 ** 2, axis=0)), 1e-300)
+        nk = int(self.keep.sum())
+        block = (np.arange(nk) * N_BLOCKS) // nk
+        self.unit = np.repeat(block, 2)          # (sample, channel) entries, sample-major
+        self.n_units = N_BLOCKS
+        self.n_folds = min(MAX_FOLDS, N_BLOCKS)
+        perm = np.random.default_rng(0).permutation(N_BLOCKS)
+        fold_of_unit = np.empty(N_BLOCKS, int)
+        fold_of_unit[perm] = np.arange(N_BLOCKS) % self.n_folds
+        self.fold = fold_of_unit[self.unit]
+        self.r0 = self.flat(self.y_rec - self.y_sim)
+        self._cols: dict = {}
+
+    # --- simulation ---------------------------------------------------------
+
+    def baseline_sim(self) -> FinSim:
+        m = self.model
+        return FinSim(m.M, m.C, m.Ks, m.e, m.b_tip)
+
+    def _simulate(self, sim: FinSim):
+        from dataclasses import replace
+
+        from ..fin.newmark import simulate
+        model = replace(self.model, M=sim.M, C=sim.C, Ks=sim.Ks)
+        F = self.F_steps
+        # Events are not located: a split step sets the stiff constraint
+        # modes ringing in the acceleration (average acceleration keeps all
+        # of it), and the tangent model below is that of the uniform step.
+        return simulate(model, self.hinge, lambda t: F, self.h, self.n_steps, locate_events=False)
+
+    def simulate(self, sim: FinSim) -> np.ndarray:
+        """Processed (samples × 2) response of ``sim``, output terms applied."""
+        res = self._simulate(sim)
+        y = self.process(res.y[:, 0], res.ydd[:, 0])
+        for name, coef, nl in sim.output_terms:
+            if name == "unmodelled_mode":
+                y = y + coef["residue"] * self.mode_column(*nl)
+            elif name.startswith("sensor_delay:"):
+                ch = name.split(":", 1)[1]
+                lag = coef["tau"] * self.fs
+                if ch == "force":
+                    y = np.column_stack([_advance(y[:, 0], lag), _advance(y[:, 1], lag)])
+                else:
+                    j = CHANNELS.index(ch)
+                    y[:, j] = _advance(y[:, j], -lag)
+        return y
+
+    def process(self, w_steps, a_steps) -> np.ndarray:
+        """Simulated outputs at the recorded samples, in the analysis band.
+        The acceleration is smoothed by [1/4, 1/2, 1/4] before decimation:
+        the stiff modes' step-to-step ringing (sign alternating every step)
+        would otherwise alias into the band."""
+        a = np.convolve(a_steps, [0.25, 0.5, 0.25], mode="same")
+        a[0], a[-1] = a_steps[0], a_steps[-1]
+        return self._band(np.column_stack([w_steps[::OVERSAMPLE], a[::OVERSAMPLE]]))
+
+    def _band(self, y):
+        from ..spectral import apply
+        return np.column_stack([apply(y[:, j], self.fs, lowpass_hz=self.lowpass_hz, highpass_hz=HIGHPASS_HZ)
+                                for j in range(y.shape[1])])
+
+    def flat(self, y) -> np.ndarray:
+        """Kept samples of both channels, scaled, sample-major."""
+        return (y[self.keep] * self.scale).ravel()
+
+    # --- columns the terms use ------------------------------------------------
+
+    def tangent(self, key, vec, series) -> np.ndarray:
+        """Response to the extra load ``vec``·``series``; every catalogue
+        load is run in one pass of the tangent model (one column each) the
+        first time one is asked for."""
+        from ..fin.tangent import respond
+        if ("tangent", key) not in self._cols:
+            loads = {key: (vec, series)}
+            for name, t in FIN_TERMS.items():
+                ld = t.fin_load(self)
+                if ld is not None and ("tangent", name) not in self._cols:
+                    loads[name] = ld
+            names = list(loads)
+            d, a = respond(self.model, self.hinge, self.h, self.kinds,
+                           np.column_stack([loads[k][0] for k in names]),
+                           np.column_stack([loads[k][1] for k in names]))
+            for i, k in enumerate(names):
+                self._cols[("tangent", k)] = self.process(d[:, 0, i], a[:, 0, i])
+        return self._cols[("tangent", key)]
+
+    def mode_column(self, f_hz, zeta) -> np.ndarray:
+        """Tip displacement and acceleration of a unit-residue mode driven by
+        the recorded force, static part removed: causal (zero-padded FFT),
+        in the analysis band."""
+        if "force_spectrum" not in self._cols:
+            from ..spectral import band_gain, highpass_gain
+            from scipy.fft import next_fast_len
+            # zero padding of 0.25 s: the slowest mode tried (50 Hz, ζ 0.5 %) has
+            # decayed to a few % of itself by then ... and the band's edges are trimmed
+            nfft = next_fast_len(self.n + int(0.25 * self.fs), real=True)
+            f = np.fft.rfftfreq(nfft, 1.0 / self.fs)
+            G = band_gain(f, self.lowpass_hz) * highpass_gain(f, HIGHPASS_HZ)
+            self._cols["force_spectrum"] = (nfft, np.fft.rfft(self.force - np.mean(self.force), nfft) * G,
+                                            2 * np.pi * f)
+        nfft, Fw, W = self._cols["force_spectrum"]
+        w = 2 * np.pi * f_hz
+        H = 1.0 / (w * w - W * W + 2j * zeta * w * W) - 1.0 / (w * w)
+        d = np.fft.irfft(Fw * H, nfft)[:self.n]
+        a = np.fft.irfft(Fw * H * -(W * W), nfft)[:self.n]
+        return np.column_stack([d, a])
+
+    def output_rates(self) -> np.ndarray:
+        from ..spectral import apply
+        if "rates" not in self._cols:
+            self._cols["rates"] = np.column_stack([apply(self.y_sim[:, j], self.fs, derivative=1)
+                                                   for j in range(2)])
+        return self._cols["rates"]
+
+
+def _undo_latency(rec, name):
+    """A sensor's documented latency (calibration ``latency_s``) undone, as
+    the single-DOF engine does (identify.conditioning)."""
+    from ..spectral import advance
+    x = np.asarray(rec.channels[name], float)
+    lat = float(rec.calibration.get(name, {}).get("latency_s", 0.0) or 0.0)
+    if lat <= 0 or not np.isfinite(lat):
+        return x
+    return advance(x, lat * rec.sample_rate_hz)
+
+
+def _advance(x, n_samples):
+    from ..spectral import advance
+    return advance(x, n_samples)
+
+
+# --------------------------------------------------------------------------
+# Regression of the misfit on the columns, held out by folds
+# --------------------------------------------------------------------------
+
+@dataclass
+class FinModelState:
+    """A model: the baseline plus terms (name, nonlinear value) with their
+    coefficients (full-data fit)."""
+    terms: list
+    coef: dict = field(default_factory=dict)
+
+    def copy(self):
+        return FinModelState(list(self.terms), dict(self.coef))
+
+
+def columns(fc: FinContext, name: str, nl) -> dict[str, np.ndarray]:
+    key = (name, nl if not isinstance(nl, np.ndarray) else tuple(nl))
+    if key not in fc._cols:
+        cols = FIN_TERMS[name].fin_columns(fc, nl, name)
+        fc._cols[key] = {k: fc.flat(v) for k, v in cols.items()}
+    return fc._cols[key]
+
+
+def design(fc, terms):
+    cols, names = [], []
+    for name, nl in terms:
+        for k, c in columns(fc, name, nl).items():
+            cols.append(c)
+            names.append((name, k))
+    X = np.column_stack(cols) if cols else np.empty((len(fc.r0), 0))
+    return X, names
+
+
+def fit(fc, terms) -> FinModelState:
+    X, names = design(fc, terms)
+    th = solve_normal(X.T @ X, X.T @ fc.r0) if names else np.empty(0)
+    return FinModelState(list(terms), {nk: float(v) for nk, v in zip(names, th)})
+
+
+def residual(fc, state: FinModelState) -> np.ndarray:
+    X, names = design(fc, state.terms)
+    return fc.r0 - (X @ np.array([state.coef[n] for n in names]) if names else 0.0)
+
+
+def heldout(fc, terms):
+    """Held-out residual of every entry (fitted without its fold)."""
+    X, names = design(fc, terms)
+    r = fc.r0
+    if not names:
+        return r.copy()
+    A, b = X.T @ X, X.T @ r
+    out = np.empty_like(r)
+    for k in range(fc.n_folds):
+        te = fc.fold == k
+        Xt = X[te]
+        th = solve_normal(A - Xt.T @ Xt, b - Xt.T @ r[te])
+        out[te] = r[te] - Xt @ th
+    return out
+
+
+def unit_mse(fc, r):
+    return np.bincount(fc.unit, r * r, minlength=fc.n_units) / np.maximum(
+        np.bincount(fc.unit, minlength=fc.n_units), 1)
+
+
+def _trial(name, state, um, base_um) -> Trial:
+    d = 1.0 - um / base_um
+    gain = float(np.mean(d))
+    t = float(gain / (np.std(d, ddof=1) / np.sqrt(len(d)) + 1e-300))
+    return Trial(term=name, model=state, unit_mse=um, gain=gain, t=t, p=sign_flip_p(d))
+
+
+def _profiled_mode_cost(fc, have):
+    """In-sample cost of ``have`` plus a truncated mode, as a function of
+    the mode's (frequency, damping ratio): the other columns' normal
+    equations are built once."""
+    X0, _ = design(fc, have)
+    A00, b0 = X0.T @ X0, X0.T @ fc.r0
+    rr = float(fc.r0 @ fc.r0)
+    p = X0.shape[1]
+
+    def cost(f, z):
+        c = fc.flat(fc.mode_column(f, z))
+        A = np.empty((p + 1, p + 1))
+        A[:p, :p], A[:p, p] = A00, X0.T @ c
+        A[p, :p], A[p, p] = A[:p, p], c @ c
+        b = np.append(b0, c @ fc.r0)
+        th = solve_normal(A, b)
+        return rr - float(th @ b)
+    return cost
+
+
+def _search_mode(fc, have):
+    """Frequency of a truncated mode on the catalogue grid at a middle
+    damping ratio, refined between its neighbours, then its damping ratio."""
+    from scipy import optimize
+    grid = [float(f) for f in FIN_TERMS["unmodelled_mode"].fin_grid or ()]
+    grid = [f for f in grid if f < fc.lowpass_hz]
+    cost = _profiled_mode_cost(fc, have)
+    z0 = 0.02
+    costs = [cost(f, z0) for f in grid]
+    k = int(np.argmin(costs))
+    at_edge = k in (0, len(grid) - 1)
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    res = optimize.minimize_scalar(lambda lf: cost(float(np.exp(lf)), z0),
+                                   bounds=(np.log(lo), np.log(hi)), method="bounded", options={"xatol": 2e-4})
+    f = float(np.exp(res.x))
+    zc = [cost(f, z) for z in MODE_DAMPING]
+    return (f, MODE_DAMPING[int(np.argmin(zc))]), at_edge
+
+
+def try_term(fc, current: list, name: str, cur_um) -> Trial:
+    term = FIN_TERMS[name]
+    at_edge = False
+    if name == "unmodelled_mode":
+        nl, at_edge = _search_mode(fc, current)
+    else:
+        nl = None
+    terms = current + [(name, nl)]
+    st = fit(fc, terms)
+    tr = _trial(name, st, unit_mse(fc, heldout(fc, terms)), cur_um)
+    tr.at_edge = at_edge
+    tr.reason = _validity(term, st, name)
+    return tr
+
+
+def _validity(term: FinTerm, st: FinModelState, name) -> str | None:
+    if term.positive is not None:
+        v = st.coef.get((name, term.positive))
+        if v is not None and not v > 0:
+            return f"it needs a negative {term.positive} ({v:.4g} {term.fin_units.get(term.positive, '')})"
+    return None
+
+
+@dataclass
+class FinResult:
+    fc: FinContext
+    final: FinModelState
+    steps: list                  # (Trial of the finding against the final model without it, terms before)
+    trials: list                 # forward rounds
+    rejected: list               # (Trial, reason)
+    base_unit: np.ndarray
+
+
+def explain_fin(rec, spec, *, max_terms=4, model=None) -> FinResult:
+    model = spec.build() if model is None else model
+    fc = FinContext(rec, spec, model)
+    base_um = unit_mse(fc, fc.r0)
+    cur, cur_um = [], base_um
+    steps: list = []
+    rounds = []
+    for i in range(max_terms):
+        have = {n for n, _ in cur}
+        trials = [try_term(fc, cur, name, cur_um) for name in FIN_TERMS if name not in have]
+        for t in trials:
+            t.round = i
+        rounds.append(trials)
+        ok = [t for t in trials if t.accepted]
+        if not ok:
+            break
+        best = max(ok, key=lambda t: t.gain)
+        steps.append(best)
+        cur = list(best.model.terms)
+        cur_um = best.unit_mse
+    final, kept, dropped = _eliminate(fc, cur, steps)
+    taken = {t.term for t in kept} | {t.term for t, _ in dropped}
+    refused = {}
+    for trials in rounds:
+        for t in trials:
+            if (t.term not in taken and (t.reason or t.at_edge) and t.gain >= MIN_GAIN and t.p <= MAX_P
+                    and (t.term not in refused or t.gain > refused[t.term].gain)):
+                refused[t.term] = t
+    rejected = dropped + [(t, t.why_not) for t in sorted(refused.values(), key=lambda t: -t.gain)]
+    return FinResult(fc, final, kept, rounds, rejected, base_um)
+
+
+def _eliminate(fc, terms, found):
+    """Every finding must survive removal from the final model by the rule."""
+    order = {t.term: k for k, t in enumerate(found)}
+    live = list(terms)
+    dropped = []
+    while True:
+        um = unit_mse(fc, heldout(fc, live))
+        st = fit(fc, live)
+        tests = {}
+        for item in live:
+            rest = [x for x in live if x is not item]
+            um_w = unit_mse(fc, heldout(fc, rest))
+            tr = _trial(item[0], st, um, um_w)
+            tr.reason = _validity(FIN_TERMS[item[0]], st, item[0])
+            tr.round = found[order[item[0]]].round
+            tests[item[0]] = (tr, rest)
+        weak = [n for n in tests if not tests[n][0].accepted]
+        if not weak:
+            break
+        worst = min(weak, key=lambda n: tests[n][0].gain)
+        tr = tests[worst][0]
+        why = tr.why_not
+        if not tr.reason and tr.gain < MIN_GAIN:
+            why = (f"dropping it from the final model raises the held-out error by only "
+                   f"{100 * tr.gain:.1f} % (the rule asks {100 * MIN_GAIN:g} %)")
+        dropped.append((tr, why))
+        live = tests[worst][1]
+    kept = sorted((tests[n][0] for n in tests), key=lambda t: -t.gain) if live else []
+    return fit(fc, live), kept, dropped
