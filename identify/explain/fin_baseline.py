@@ -52,6 +52,7 @@ class FinSim:
     Ks: np.ndarray
     e: np.ndarray
     b_tip: np.ndarray
+    node_rows: dict
     output_terms: list = field(default_factory=list)
 
 
@@ -83,6 +84,7 @@ class FinContext:
         self.F_steps = np.interp(self.t_steps, ts, self.force)
         self.time_s = rec.start_time_s + ts
         self.y_rec = self._band(np.column_stack([rec_ch[c] for c in CHANNELS]))
+        self.node_rows = _b_node_rows(model)
         sim = self.baseline_sim()
         res = self._simulate(sim)
         self.phi, self.dphi = res.phi, res.dphi
@@ -90,7 +92,9 @@ class FinContext:
         self.kinds = branches(self.hinge, self.phi, self.dphi)
         a_tip = res.ydd[:, 0]
         # Newmark's velocity update is the trapezoid rule on the acceleration.
-        self.tip_velocity = np.concatenate([[0.0], np.cumsum(0.5 * self.h * (a_tip[1:] + a_tip[:-1]))])
+        vel = np.vstack([np.zeros((1, res.ydd.shape[1])),
+                         np.cumsum(0.5 * self.h * (res.ydd[1:] + res.ydd[:-1]), axis=0)])
+        self.node_velocity = {nd: vel[:, 1 + i] for i, nd in enumerate(self.node_rows)}
         self.y_sim = self.process(res.y[:, 0], a_tip)
         edge = max(int(EDGE_SHARE * self.n), 20)
         self.keep = np.zeros(self.n, bool)
@@ -113,7 +117,7 @@ class FinContext:
 
     def baseline_sim(self) -> FinSim:
         m = self.model
-        return FinSim(m.M, m.C, m.Ks, m.e, m.b_tip)
+        return FinSim(m.M, m.C, m.Ks, m.e, m.b_tip, dict(self.node_rows))
 
     def _simulate(self, sim: FinSim):
         from dataclasses import replace
@@ -121,10 +125,11 @@ class FinContext:
         from ..fin.newmark import simulate
         model = replace(self.model, M=sim.M, C=sim.C, Ks=sim.Ks)
         F = self.F_steps
+        R = np.vstack([model.b_tip] + list(sim.node_rows.values()))
         # Events are not located: a split step sets the stiff constraint
         # modes ringing in the acceleration (average acceleration keeps all
         # of it), and the tangent model below is that of the uniform step.
-        return simulate(model, self.hinge, lambda t: F, self.h, self.n_steps, locate_events=False)
+        return simulate(model, self.hinge, lambda t: F, self.h, self.n_steps, outputs=R, locate_events=False)
 
     def simulate(self, sim: FinSim) -> np.ndarray:
         """Processed (samples × 2) response of ``sim``, output terms applied."""
@@ -163,17 +168,17 @@ class FinContext:
 
     # --- columns the terms use ------------------------------------------------
 
-    def tangent(self, key, vec, series) -> np.ndarray:
-        """Response to the extra load ``vec``·``series``; every catalogue
-        load is run in one pass of the tangent model (one column each) the
-        first time one is asked for."""
+    def tangent(self, name, nl) -> np.ndarray:
+        """Response to term ``name``'s extra load at nonlinear value ``nl``;
+        every catalogue load is run in one pass of the tangent model (one
+        column each) the first time one is asked for."""
         from ..fin.tangent import respond
+        key = (name, nl)
         if ("tangent", key) not in self._cols:
-            loads = {key: (vec, series)}
-            for name, t in FIN_TERMS.items():
-                ld = t.fin_load(self)
-                if ld is not None and ("tangent", name) not in self._cols:
-                    loads[name] = ld
+            loads = {}
+            for tn, t in FIN_TERMS.items():
+                for v, ld in t.fin_loads(self).items():
+                    loads[(tn, v)] = ld
             names = list(loads)
             d, a = respond(self.model, self.hinge, self.h, self.kinds,
                            np.column_stack([loads[k][0] for k in names]),
@@ -209,6 +214,19 @@ class FinContext:
             self._cols["rates"] = np.column_stack([apply(self.y_sim[:, j], self.fs, derivative=1)
                                                    for j in range(2)])
         return self._cols["rates"]
+
+
+def _b_node_rows(model) -> dict:
+    """Reduced-coordinate row of w at every node of B off the hinge line."""
+    from ..fin.geometry import build_fin
+    from ..fin.model import W
+    from ..structure.coupling import recovery_matrix
+    _, gphys, offs = recovery_matrix(model.coupled)
+    B = model.coupled.assembly.parts["B"].sub
+    fin = build_fin(model.geometry)
+    hinge = set(int(x) for x in fin.hinge_b)
+    return {int(nd): model.T[int(gphys[offs["B"] + B.resolve([int(nd), W])])].copy()
+            for nd in B.node_ids if int(nd) not in hinge}
 
 
 def _undo_latency(rec, name):
@@ -338,11 +356,32 @@ def _search_mode(fc, have):
     return (f, MODE_DAMPING[int(np.argmin(zc))]), at_edge
 
 
+def _search_values(fc, have, name, values):
+    """The nonlinear value of a one-column term with least in-sample cost."""
+    X0, _ = design(fc, have)
+    A00, b0 = X0.T @ X0, X0.T @ fc.r0
+    p = X0.shape[1]
+    best, arg = np.inf, None
+    for v in values:
+        (c,) = columns(fc, name, v).values()
+        A = np.empty((p + 1, p + 1))
+        A[:p, :p], A[:p, p] = A00, X0.T @ c
+        A[p, :p], A[p, p] = A[:p, p], c @ c
+        b = np.append(b0, c @ fc.r0)
+        cost = -float(solve_normal(A, b) @ b)
+        if cost < best:
+            best, arg = cost, v
+    return arg
+
+
 def try_term(fc, current: list, name: str, cur_um) -> Trial:
     term = FIN_TERMS[name]
     at_edge = False
+    values = term.fin_values(fc)
     if name == "unmodelled_mode":
         nl, at_edge = _search_mode(fc, current)
+    elif values is not None:
+        nl = _search_values(fc, current, name, values)
     else:
         nl = None
     terms = current + [(name, nl)]

@@ -34,15 +34,19 @@ FIN_CHANNELS = ("force", "displacement", "acceleration")
 class FinTerm(Term):
     """A term of the fin search (see the module docstring)."""
     searched = False                 # never a candidate of the single-DOF search
-    #: Grid of its nonlinear parameter(s) in the fin search, or None.
-    fin_grid: tuple | None = None
     #: Coefficient -> unit, for the report.
     fin_units: dict[str, str] = {}
 
-    def fin_load(self, fc: Any) -> tuple[np.ndarray, np.ndarray] | None:
-        """(load vector in reduced coordinates, its history per simulation
-        step) per unit of the coefficient, or None when the term acts on
-        the outputs (then ``fin_columns`` is overridden)."""
+    def fin_loads(self, fc: Any) -> dict[Any, tuple[np.ndarray, np.ndarray]]:
+        """Every extra load it may need, keyed by its nonlinear value (None
+        for a term without one): (vector in reduced coordinates, history
+        per simulation step) per unit of the coefficient. Empty when the
+        term acts on the outputs (then ``fin_columns`` is overridden)."""
+        return {}
+
+    def fin_values(self, fc: Any) -> list | None:
+        """The values its nonlinear parameter is searched over (None: it
+        has none, or the engine searches it itself)."""
         return None
 
     def fin_coef(self) -> str:
@@ -51,9 +55,7 @@ class FinTerm(Term):
     def fin_columns(self, fc: Any, nl: Any, name: str) -> dict[str, np.ndarray]:
         """Its columns: coefficient -> (samples × 2) change of the recorded
         displacement and acceleration per unit coefficient."""
-        ld = self.fin_load(fc)
-        assert ld is not None, f"{self.name} has neither a load nor columns"
-        return {self.fin_coef(): fc.tangent(self.name, *ld)}
+        return {self.fin_coef(): fc.tangent(name, nl)}
 
     def fin_parameters(self, coef: dict, nl: Any, name: str) -> dict:
         return {k: coef[k] for k in self.fin_units}
@@ -74,8 +76,8 @@ class InterfaceStiffness(FinTerm):
     name = "interface_stiffness"
     fin_units = {"k_interface": "N·m/rad"}
 
-    def fin_load(self, fc):
-        return fc.model.e, -fc.phi
+    def fin_loads(self, fc):
+        return {None: (fc.model.e, -fc.phi)}
 
     def fin_simulate(self, coef, nl, sim, name):
         sim.Ks = sim.Ks + coef["k_interface"] * np.outer(sim.e, sim.e)
@@ -88,24 +90,31 @@ class InterfaceStiffness(FinTerm):
 
 
 class NonproportionalDamping(FinTerm):
-    """A discrete viscous damper on w at the tip point (the drive and laser
-    point: a stinger, an attached sensor): damping not proportional to the
-    stiffness, damping each mode by its tip participation."""
+    """A discrete viscous damper on w at one node of the upper wing B (a
+    stinger, an attached sensor, a cable), its node searched over B's nodes
+    off the hinge line: damping not proportional to the stiffness, damping
+    each mode by its motion at that node."""
     name = "nonproportional_damping"
-    positive = "c_tip"
-    fin_units = {"c_tip": "N·s/m"}
+    positive = "c_damper"
+    fin_units = {"c_damper": "N·s/m"}
 
-    def fin_load(self, fc):
-        return fc.model.b_tip, -fc.tip_velocity
+    def fin_values(self, fc):
+        return list(fc.node_rows)
+
+    def fin_loads(self, fc):
+        return {node: (row, -fc.node_velocity[node]) for node, row in fc.node_rows.items()}
+
+    def fin_parameters(self, coef, nl, name):
+        return {"c_damper": coef["c_damper"], "node": int(nl)}
 
     def fin_simulate(self, coef, nl, sim, name):
-        b = sim.b_tip
-        sim.C = sim.C + coef["c_tip"] * np.outer(b, b)
+        b = sim.node_rows[nl]
+        sim.C = sim.C + coef["c_damper"] * np.outer(b, b)
         return True
 
     def fin_evidence(self, params):
-        return (f"a discrete damper of {params['c_tip']:.4g} N·s/m at the tip (not stiffness-proportional: "
-                "it damps each mode by its tip motion)")
+        return (f"a discrete damper of {params['c_damper']:.4g} N·s/m on w at node {params['node']} of B "
+                "(not stiffness-proportional: it damps each mode by its motion there)")
 
 
 def _mode_grid():
@@ -125,6 +134,7 @@ class StructuralMode(FinTerm):
     name = "unmodelled_mode"
     positive = "residue"
     fin_units = {"residue": "1/kg"}
+    #: Frequencies tried [Hz] (the engine refines the best and picks ζ).
     fin_grid = _mode_grid()
 
     def fin_columns(self, fc, nl, name):
@@ -158,8 +168,8 @@ class HingeMoment(FinTerm):
         self._fn = fn
         self._words = words
 
-    def fin_load(self, fc):
-        return fc.model.e, -self._fn(fc.phi, fc.dphi)
+    def fin_loads(self, fc):
+        return {None: (fc.model.e, -self._fn(fc.phi, fc.dphi))}
 
     def fin_evidence(self, params):
         return self._words
