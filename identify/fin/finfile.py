@@ -142,7 +142,10 @@ def _hinge(src, path: Path, t: dict) -> HingeParams:
             raise RecordingError(src, f"[hinge] model is {ref!r}, expected a file name")
         from .verify_cli import read_hinge
         p = Path(ref)
-        return read_hinge(p if p.is_absolute() else path.parent / p)
+        try:
+            return read_hinge(p if p.is_absolute() else path.parent / p)
+        except RecordingError as e:
+            raise RecordingError(src, f"[hinge] model = {ref!r}: {e}") from None
     missing = [k for k in HINGE_KEYS if k not in t]
     if missing:
         raise RecordingError(src, f"[hinge] lacks {', '.join(missing)} (expected Eq. 3's K1 K2 K3 s1 s2 C1 Fc P, "
