@@ -19,7 +19,7 @@ import pytest
 from identify.errors import RecordingError
 from identify.explain.fin_baseline import explain_fin
 from identify.explain.fin_output import build, summary
-from identify.fin.concealed import fin_recording, simulate_true
+from identify.fin.concealed import Drive, fin_recording, simulate_true
 from identify.fin.finfile import read_fin_model, write_fin_model
 from identify.fin.model import build_model
 from identify.fin.newmark import simulate
@@ -33,12 +33,16 @@ from make_fin_recordings import CASES, spec  # noqa: E402
 _results: dict = {}
 
 
+#: Record length of the checks (the fixture script writes 2 s records).
+DURATION_S = 1.0
+
+
 def _explained(effect, seed=1):
     key = (effect, seed)
     if key not in _results:
         amount, mb = CASES[effect]
         s = spec(mb)
-        rec = fin_recording(s, effect, amount, seed=seed)
+        rec = fin_recording(s, effect, amount, seed=seed, drive=Drive(duration_s=DURATION_S))
         res = explain_fin(rec, s)
         _results[key] = (rec, res, build(res))
     return _results[key]
@@ -103,7 +107,6 @@ def test_a_recording_without_the_fin_channels_is_refused():
 
 
 def _short():
-    from identify.fin.concealed import Drive
     return Drive(duration_s=0.2)
 
 
@@ -167,7 +170,7 @@ def test_concealed_effect_is_named_first_and_alone(effect):
     rec, res, d = _explained(effect)
     name, key, truth, tol = EXPECT[effect]
     # the concealed effect is 1-4 % of the recorded displacement
-    clean = fin_recording(spec(CASES[effect][1]), "none", 0.0, seed=1)
+    clean = fin_recording(spec(CASES[effect][1]), "none", 0.0, seed=1, drive=Drive(duration_s=DURATION_S))
     size = np.std(rec.channels["displacement"] - clean.channels["displacement"]) / np.std(clean.channels["displacement"])
     assert 0.01 <= size <= 0.04
     assert [f["physics"] for f in d["findings"]] == [name]
@@ -216,7 +219,8 @@ def test_cli_explain_against_the_fin(tmp_path):
     from identify.csvfile import write_csv
     amount, mb = CASES["sensor_delay"]
     write_fin_model(spec(mb), tmp_path / "fin.toml")
-    write_csv(fin_recording(spec(mb), "sensor_delay", amount, seed=1, source="d"), tmp_path / "d.csv")
+    write_csv(fin_recording(spec(mb), "sensor_delay", amount, seed=1, source="d", drive=Drive(duration_s=DURATION_S)),
+              tmp_path / "d.csv")
     rc = main(["explain", str(tmp_path / "d.csv"), "--baseline", str(tmp_path / "fin.toml"),
                "--json", str(tmp_path / "o.json"), "--plots", str(tmp_path / "rep")])
     assert rc == 0

@@ -411,6 +411,13 @@ class FinResult:
 
 
 def explain_fin(rec, spec, *, max_terms=4, model=None) -> FinResult:
+    from ..blas import single_threaded_blas
+    # Many small products and long dot products: threaded BLAS only spins.
+    with single_threaded_blas():
+        return _explain_fin(rec, spec, max_terms, model)
+
+
+def _explain_fin(rec, spec, max_terms, model) -> FinResult:
     model = spec.build() if model is None else model
     fc = FinContext(rec, spec, model)
     base_um = unit_mse(fc, fc.r0)
