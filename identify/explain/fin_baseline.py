@@ -20,7 +20,6 @@ into folds.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -192,8 +191,9 @@ class FinContext:
         the recorded force, static part removed: causal (zero-padded FFT),
         in the analysis band."""
         if "force_spectrum" not in self._cols:
-            from ..spectral import band_gain, highpass_gain
             from scipy.fft import next_fast_len
+
+            from ..spectral import band_gain, highpass_gain
             # zero padding of 0.25 s: the slowest mode tried (50 Hz, ζ 0.5 %) has
             # decayed to a few % of itself by then ... and the band's edges are trimmed
             nfft = next_fast_len(self.n + int(0.25 * self.fs), real=True)
@@ -421,7 +421,8 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
     model = spec.build() if model is None else model
     fc = FinContext(rec, spec, model)
     base_um = unit_mse(fc, fc.r0)
-    cur, cur_um = [], base_um
+    cur: list = []
+    cur_um = base_um
     steps: list = []
     rounds = []
     for i in range(max_terms):
@@ -439,7 +440,7 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
         cur_um = best.unit_mse
     final, kept, dropped = _eliminate(fc, cur, steps)
     taken = {t.term for t in kept} | {t.term for t, _ in dropped}
-    refused = {}
+    refused: dict = {}
     for trials in rounds:
         for t in trials:
             if (t.term not in taken and (t.reason or t.at_edge) and t.gain >= MIN_GAIN and t.p <= MAX_P

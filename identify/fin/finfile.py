@@ -28,9 +28,10 @@ out of range is one line naming the file, the key and what was expected.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
+
+import tomllib
 
 from ..errors import RecordingError
 from ..hinge import HingeParams
