@@ -228,3 +228,14 @@ def test_cli_explain_against_the_fin(tmp_path):
     assert [f["physics"] for f in d["findings"]] == ["sensor_delay"]
     assert d["baseline"]["modes_b"] == mb and d["baseline"]["reduced_dof"] == 41
     assert (tmp_path / "rep" / "fin_residuals.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_verify_writes_a_fin_model_explain_reads(tmp_path):
+    from identify.cli import main
+    rc = main(["verify", "--out", str(tmp_path / "v"), "--only", "linear", "--modes-b", "3",
+               "--model-out", str(tmp_path / "fin.toml")])
+    assert rc == 0
+    s = read_fin_model(tmp_path / "fin.toml")
+    assert (s.modes_a, s.modes_b, s.fixed) == (1, 3, True)
+    assert s.hinge.K1 == pytest.approx(paper_hinge().K1) and s.hinge.P == pytest.approx(paper_hinge().P)

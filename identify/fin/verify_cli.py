@@ -26,6 +26,8 @@ def add_arguments(p):
     p.add_argument("--hinge", metavar="MODEL.json",
                    help="hinge model from `identify fit --model-out` (default: Table 1's average row)")
     p.add_argument("--json", metavar="OUT", help="also write the report JSON here")
+    p.add_argument("--model-out", metavar="FIN.toml",
+                   help="write the verified fin (modes, hinge) as a FIN_MODEL for `identify explain --baseline`")
     p.add_argument("--modes-a", type=int, default=1, help="fixed-interface modes of A (paper: 1)")
     p.add_argument("--modes-b", type=int, default=6, help="fixed-interface modes of B (paper: 6)")
     p.add_argument("--only", default=",".join(RUNS), help=f"comma-separated subset of {', '.join(RUNS)}")
@@ -86,6 +88,8 @@ def run(args) -> int:
     from .model import build_model
     only, levels = _parse(args)
     hinge = read_hinge(args.hinge) if args.hinge else paper_hinge().replace(J=0.0)
+    from ..atomic import check_outputs
+    check_outputs(getattr(args, "model_out", None))
     out = Path(args.out)
     tmp = out.with_name(out.name + ".part")
     if tmp.exists():
@@ -155,6 +159,11 @@ def run(args) -> int:
             shutil.rmtree(tmp)
     if args.json:
         write_text_atomic(args.json, json.dumps(rep, indent=1))
+    if getattr(args, "model_out", None):
+        from .finfile import FinSpec, write_fin_model
+        from .geometry import FinGeometry
+        write_fin_model(FinSpec(args.model_out, args.modes_a, args.modes_b, True, 0.005, FinGeometry(), hinge),
+                        args.model_out)
     print("\n".join(lines))
     print(f"wrote {out}/ ({', '.join(['report.json', 'summary.txt'] + rep['figures'])})")
     return 0
