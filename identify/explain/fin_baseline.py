@@ -188,8 +188,10 @@ class FinContext:
 
     def mode_column(self, f_hz, zeta) -> np.ndarray:
         """Tip displacement and acceleration of a unit-residue mode driven by
-        the recorded force, static part removed: causal (zero-padded FFT),
-        in the analysis band."""
+        the recorded force, static part included (the tip force is not an
+        interface load of B, so the Craig–Bampton constraint modes do not
+        hold a truncated mode's static flexibility for it): causal
+        (zero-padded FFT), in the analysis band."""
         if "force_spectrum" not in self._cols:
             from scipy.fft import next_fast_len
 
@@ -203,7 +205,7 @@ class FinContext:
                                             2 * np.pi * f)
         nfft, Fw, W = self._cols["force_spectrum"]
         w = 2 * np.pi * f_hz
-        H = 1.0 / (w * w - W * W + 2j * zeta * w * W) - 1.0 / (w * w)
+        H = 1.0 / (w * w - W * W + 2j * zeta * w * W)
         d = np.fft.irfft(Fw * H, nfft)[:self.n]
         a = np.fft.irfft(Fw * H * -(W * W), nfft)[:self.n]
         return np.column_stack([d, a])

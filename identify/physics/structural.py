@@ -127,10 +127,10 @@ def _mode_grid():
 class StructuralMode(FinTerm):
     """A structural mode the reduction truncated (or the FE model lacks):
     a modal oscillator seen at the tip, driven by the tip force,
-    w_extra = r·[1/(ω²−Ω²+2iζωΩ) − 1/ω²]·F. Its static part is left out:
-    the Craig–Bampton constraint modes already carry the static flexibility
-    of the truncated modes. r = φ_tip²/m_modal > 0 (drive and laser at one
-    point)."""
+    w_extra = r·F/(ω²−Ω²+2iζωΩ), static part included (the tip force acts
+    inside B, not on its interface, so the Craig–Bampton constraint modes
+    do not carry a truncated mode's static flexibility for it).
+    r = φ_tip²/m_modal > 0 (drive and laser at one point)."""
     name = "unmodelled_mode"
     positive = "residue"
     fin_units = {"residue": "1/kg"}
