@@ -5,11 +5,11 @@ entries that still apply to it, expressed on the fin.
 A fin term does not give restoring-moment columns (the fin recording has
 no hinge state): it gives how the recorded tip response changes per unit of
 its parameter. Most are an extra load on the reduced model evaluated on the
-baseline trajectory (``fin_load``: a vector in reduced coordinates and its
+baseline trajectory (``fin_loads``: a vector in reduced coordinates and its
 time history), turned into a response by the tangent-linear model of the
 simulation (identify.fin.tangent); sensor effects and a truncated mode act
 on the outputs directly (``fin_columns``). The columns enter the fit
-linearly; at most one nonlinear parameter set is searched on ``fin_grid``.
+linearly; at most one nonlinear parameter set is searched on a grid (``fin_values``, or ``fin_grid`` for the truncated mode).
 
 ``interface_stiffness`` and ``nonproportional_damping`` are registered
 terms (``searched = False``: the single-DOF hinge search has no columns for
