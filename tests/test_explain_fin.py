@@ -239,3 +239,28 @@ def test_verify_writes_a_fin_model_explain_reads(tmp_path):
     s = read_fin_model(tmp_path / "fin.toml")
     assert (s.modes_a, s.modes_b, s.fixed) == (1, 3, True)
     assert s.hinge.K1 == pytest.approx(paper_hinge().K1) and s.hinge.P == pytest.approx(paper_hinge().P)
+
+
+def test_a_users_fin_term_joins_the_fin_search():
+    """A registered FinTerm (here a second hinge-line spring under another
+    name) is tried by the fin search like the built-in entries."""
+    from identify.physics import register, unregister
+    from identify.physics.structural import FinTerm
+
+    class MySpring(FinTerm):
+        name = "my_spring"
+        fin_units = {"k_mine": "N·m/rad"}
+
+        def fin_loads(self, fc):
+            return {None: (fc.model.e, -fc.phi)}
+
+    register(MySpring())
+    try:
+        amount, mb = CASES["interface_stiffness"]
+        rec = fin_recording(spec(mb), "interface_stiffness", amount, seed=1, drive=Drive(duration_s=DURATION_S))
+        res = explain_fin(rec, spec(mb))
+    finally:
+        unregister("my_spring")
+    first = {t.term: t for t in res.trials[0]}
+    assert first["my_spring"].gain == pytest.approx(first["interface_stiffness"].gain, rel=1e-6)
+    assert [t.term for t in res.steps] == ["interface_stiffness"]

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import RecordingError
-from ..physics.structural import FIN_TERMS, FinTerm
+from ..physics.structural import FinTerm, fin_catalogue, fin_term
 from .search import MAX_FOLDS, MAX_P, MIN_GAIN, Trial, sign_flip_p, solve_normal
 
 #: Newmark steps per recorded sample (the force is interpolated linearly).
@@ -175,7 +175,7 @@ class FinContext:
         key = (name, nl)
         if ("tangent", key) not in self._cols:
             loads = {}
-            for tn, t in FIN_TERMS.items():
+            for tn, t in fin_catalogue().items():
                 for v, ld in t.fin_loads(self).items():
                     loads[(tn, v)] = ld
             names = list(loads)
@@ -265,7 +265,7 @@ class FinModelState:
 def columns(fc: FinContext, name: str, nl) -> dict[str, np.ndarray]:
     key = (name, nl if not isinstance(nl, np.ndarray) else tuple(nl))
     if key not in fc._cols:
-        cols = FIN_TERMS[name].fin_columns(fc, nl, name)
+        cols = fin_term(name).fin_columns(fc, nl, name)
         fc._cols[key] = {k: fc.flat(v) for k, v in cols.items()}
     return fc._cols[key]
 
@@ -343,7 +343,7 @@ def _search_mode(fc, have):
     """Frequency of a truncated mode on the catalogue grid at a middle
     damping ratio, refined between its neighbours, then its damping ratio."""
     from scipy import optimize
-    grid = [float(f) for f in FIN_TERMS["unmodelled_mode"].fin_grid or ()]
+    grid = [float(f) for f in fin_term("unmodelled_mode").fin_grid or ()]
     grid = [f for f in grid if f < fc.lowpass_hz]
     cost = _profiled_mode_cost(fc, have)
     z0 = 0.02
@@ -377,7 +377,7 @@ def _search_values(fc, have, name, values):
 
 
 def try_term(fc, current: list, name: str, cur_um) -> Trial:
-    term = FIN_TERMS[name]
+    term = fin_term(name)
     at_edge = False
     values = term.fin_values(fc)
     if name == "unmodelled_mode":
@@ -429,7 +429,7 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
     rounds = []
     for i in range(max_terms):
         have = {n for n, _ in cur}
-        trials = [try_term(fc, cur, name, cur_um) for name in FIN_TERMS if name not in have]
+        trials = [try_term(fc, cur, name, cur_um) for name in fin_catalogue() if name not in have]
         for t in trials:
             t.round = i
         rounds.append(trials)
@@ -465,7 +465,7 @@ def _eliminate(fc, terms, found):
             rest = [x for x in live if x is not item]
             um_w = unit_mse(fc, heldout(fc, rest))
             tr = _trial(item[0], st, um, um_w)
-            tr.reason = _validity(FIN_TERMS[item[0]], st, item[0])
+            tr.reason = _validity(fin_term(item[0]), st, item[0])
             tr.round = found[order[item[0]]].round
             tests[item[0]] = (tr, rest)
         weak = [n for n in tests if not tests[n][0].accepted]

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from ..physics.structural import FIN_TERMS
+from ..physics.structural import fin_term
 from . import fin_baseline as fb
 from .search import MAX_P, MIN_GAIN
 
@@ -24,11 +24,11 @@ def _params(state: fb.FinModelState, name: str) -> dict:
     nl = dict(state.terms).get(name)
     coef = {k: v for (n, k), v in state.coef.items() if n == name}
     return {k: (float(v) if isinstance(v, (float, np.floating)) else v)
-            for k, v in FIN_TERMS[name].fin_parameters(coef, nl, name).items()}
+            for k, v in fin_term(name).fin_parameters(coef, nl, name).items()}
 
 
 def _units(name):
-    return {**FIN_TERMS[name].fin_units, "frequency_hz": "Hz", "modal_mass_kg": "kg"}
+    return {**fin_term(name).fin_units, "frequency_hz": "Hz", "modal_mass_kg": "kg"}
 
 
 def params_text(name, params) -> str:
@@ -143,7 +143,7 @@ def response_nrmse(fc, state: fb.FinModelState) -> dict | None:
     sim = fc.baseline_sim()
     for name, nl in state.terms:
         coef = {k: v for (n, k), v in state.coef.items() if n == name}
-        if not FIN_TERMS[name].fin_simulate(coef, nl, sim, name):
+        if not fin_term(name).fin_simulate(coef, nl, sim, name):
             return None
     y = fc.simulate(sim)
     rec = fc.y_rec[fc.keep]
@@ -180,7 +180,7 @@ def build(res: fb.FinResult) -> dict:
         if others:
             text += (f"; the closest alternative, {others[0].term.replace(':', ' on ')}, explains "
                      f"{100 * others[0].gain:.1f} %")
-        extra = FIN_TERMS[name].fin_evidence(params)
+        extra = fin_term(name).fin_evidence(params)
         text += "." + (f" It reads as {extra}." if extra else "")
         out["findings"].append({
             "physics": physics_name(name), "term": name, "evidence": text,

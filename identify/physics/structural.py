@@ -223,3 +223,27 @@ FIN_TERMS: dict[str, FinTerm] = {t.name: t for t in (
     HingeMoment("quadratic_damping", "C2", "N·m·s²/rad²", lambda p, v: v * np.abs(v), positive=True,
                 words="the hinge's damping grows with |φ̇|"),
     *(FinSensorDelay(c) for c in FIN_CHANNELS))}
+
+
+def fin_catalogue() -> dict[str, FinTerm]:
+    """The fin search's terms: FIN_TERMS, then every registered FinTerm
+    (a user's own, through identify.physics.register or the entry point
+    group) not among them."""
+    from .registry import registered
+    out = dict(FIN_TERMS)
+    for t in registered():
+        if isinstance(t, FinTerm) and t.name not in out:
+            out[t.name] = t
+    return out
+
+
+def fin_term(name: str) -> FinTerm:
+    """The fin term of a name (KeyError if none)."""
+    t = FIN_TERMS.get(name)
+    if t is not None:
+        return t
+    from .registry import lookup
+    t2 = lookup(name)
+    if not isinstance(t2, FinTerm):
+        raise KeyError(name)
+    return t2
