@@ -45,15 +45,26 @@ def dahl(q, qd, rate, *, periodic=False):
     if periodic:
         return dahl(np.concatenate([q, q]), np.concatenate([qd, qd]), rate)[len(q):]
     s = np.where(qd >= 0, 1.0, -1.0)
-    bounds = np.concatenate([[0], np.flatnonzero(s[1:] != s[:-1]) + 1, [len(q)]])
-    z = np.empty(len(q))
-    z0, q0 = 0.0, q[0]
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        sg = s[a]
-        part = sg - (sg - z0) * np.exp(np.clip(-rate * sg * (q[a:b] - q0), -700, 700))
-        z[a:b] = np.clip(part, -1.0, 1.0)
-        z0, q0 = z[b - 1], q[b - 1]
-    return z
+    first = np.concatenate([[0], np.flatnonzero(s[1:] != s[:-1]) + 1])
+    last = np.concatenate([first[1:], [len(q)]]) - 1
+    # Each run between reversals starts from the state and position where
+    # the previous one ended. Its decay factor at its own end depends on the
+    # path only, so all of them come in one vector operation, and only the
+    # start states are chained, in plain floats (a noisy rate reverses every
+    # few samples: a numpy call per run cost seconds on long records). The
+    # operations and their order are those of a per-run loop, so the result
+    # is the same to the last bit.
+    q0 = np.concatenate([[q[0]], q[last[:-1]]])
+    sg = s[first]
+    decay = np.exp(np.clip(-rate * sg * (q[last] - q0), -700, 700)).tolist()
+    z0 = np.empty(len(first))
+    z = 0.0
+    for k, (g, e) in enumerate(zip(sg.tolist(), decay)):
+        z0[k] = z
+        z = min(max(g - (g - z) * e, -1.0), 1.0)
+    run = np.repeat(np.arange(len(first)), last - first + 1)
+    g = sg[run]
+    return np.clip(g - (g - z0[run]) * np.exp(np.clip(-rate * g * (q - q0[run]), -700, 700)), -1.0, 1.0)
 
 
 def bouc_wen(q, qd, a, d, n, *, periodic=False):

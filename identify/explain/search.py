@@ -36,6 +36,7 @@ from ..conditioning import classify_segments, hinge_channels, hinge_data
 from ..errors import RecordingError
 from ..physics import N_SE, Term, Terms, lookup, registered
 from ..physics.decoys import DECOYS
+from .parallel import try_round
 
 #: Smallest mean relative reduction of held-out error over units that counts.
 MIN_GAIN = 0.03
@@ -121,6 +122,10 @@ class Prepared:
     #: baseline is fitted).
     w: np.ndarray | None = None
     shifted: dict = field(default_factory=dict)   # channel -> pieces with it advanced
+    #: First-stage grid states of a hysteresis form, by form: they depend on
+    #: the recording only, so every round reuses them (kept apart from the
+    #: column cache, which is cleared when full).
+    grid_states: dict = field(default_factory=dict)
 
 
 def prepare(rec) -> Prepared:
@@ -572,7 +577,7 @@ def _score_sets(pr, X0, A, Xw, r0, w, sets, cache_key=None):
         A = Xw.T @ X0
         r0 = pr.y[sub] - X0 @ solve_normal(A, Xw.T @ pr.y[sub])
     n = len(r0)
-    Zc = ctx.cache.get(cache_key) if cache_key is not None else None
+    Zc = pr.grid_states.get(cache_key) if cache_key is not None else None
     chunk = max(8, int(1.5e7 // max(n, 1)))
     score = np.full(len(sets), -np.inf)
     parts = []
@@ -592,7 +597,7 @@ def _score_sets(pr, X0, A, Xw, r0, w, sets, cache_key=None):
         score[c0:c0 + len(part)] = np.where(ok, num * num / np.where(den > 0, den, 1.0), -np.inf)
     if cache_key is not None and Zc is None and n * len(sets) <= 2e7:
         # The first-stage states depend on the recording only: every round reuses them.
-        ctx.cache[cache_key] = np.concatenate(parts, axis=1)
+        pr.grid_states[cache_key] = np.concatenate(parts, axis=1)
     return score
 
 
@@ -768,10 +773,10 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
     prog = _Progress()
     for i in range(len(rounds), len(rounds) + max_terms):
         cands = candidates(pr, model)
-        trials = []
-        for j, (term, grid) in enumerate(cands):
-            prog.say(f"round {i + 1}, candidate {j + 1}/{len(cands)}: {term}")
-            trials.append(try_term(pr, model, term, grid, cur_unit))
+        trials = try_round(pr, model, cands, cur_unit, lambda what, i=i: prog.say(f"round {i + 1}, {what}"))
+        if trials:
+            # The context as trying them in one process leaves it.
+            _update_context(pr, trials[-1].model)
         for t in trials:
             t.round = i
         rounds.append(trials)
