@@ -42,6 +42,10 @@ class ExtraTerms:
     moments: further restoring moments, each f(theta, theta') [N*m] of the
         state (how a physics term of identify.physics outside these fields
         switches itself on).
+    hysteresis_form, hysteresis_gain: a Bouc-Wen or Iwan element in
+        parallel (the parameter set ``identify explain`` found, e.g.
+        {"form": "bouc_wen", "a", "d", "n"}; see identify.hysteresis), its
+        moment hysteresis_gain * state [N*m/rad].
     """
 
     k3: float = 0.0
@@ -54,6 +58,8 @@ class ExtraTerms:
     mode_inertia: float = 0.0
     mode_damping_ratio: float = 0.02
     moments: tuple[Callable[[float, float], float], ...] = ()
+    hysteresis_form: dict | None = None
+    hysteresis_gain: float = 0.0
 
 
 @dataclass
@@ -115,6 +121,11 @@ def simulate_hinge(
     cw = 2 * ex.mode_damping_ratio * np.sqrt(kw * mw) if mw > 0 else 0.0
     eta = eta_d = 0.0
     user = ex.moments
+    # A richer hysteresis element, stepped along the path as the position moves.
+    gh, zh, hyst = ex.hysteresis_gain, 0.0, None
+    if ex.hysteresis_form is not None and gh:
+        from .hysteresis_step import stepper
+        hyst = stepper(ex.hysteresis_form, float(theta0))
 
     th = np.empty(n_int)
     om = np.empty(n_int)
@@ -141,7 +152,7 @@ def simulate_hinge(
         # The wing mode and the Dahl element act on the fin like part of the
         # drive: the friction logic below sees them as such.
         wing = kw * eta + cw * eta_d if mw else 0.0
-        drive = m[i] - elastic(x, scale) + wing - Fh * z
+        drive = m[i] - elastic(x, scale) + wing - Fh * z - gh * zh
         if user:
             drive -= sum(f(x, v) for f in user)
         th[i], om[i], st[i] = x, v, stuck
@@ -179,6 +190,8 @@ def simulate_hinge(
         if Fh:
             dz = rh * (x - x_old) * (1.0 - z * (1.0 if v > 0 else -1.0))
             z = min(1.0, max(-1.0, z + dz))
+        if hyst is not None:
+            zh = hyst(x)
 
     if internal:
         sel = slice(None)

@@ -13,12 +13,19 @@ import make_boucwen  # noqa: E402
 
 from identify.explain import explain  # noqa: E402
 from identify.explain.output import build  # noqa: E402
+from identify.explain.response import response_nrmse  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def multisine():
+def multisine_run():
     rec = make_boucwen.recording("multisine", periods=2, seed=3)
-    return build(explain(rec, baseline="linear"))
+    res = explain(rec, baseline="linear")
+    return rec, res, build(res)
+
+
+@pytest.fixture(scope="module")
+def multisine(multisine_run):
+    return multisine_run[2]
 
 
 def test_boucwen_multisine_gives_hysteresis_alone(multisine):
@@ -55,3 +62,24 @@ def test_boucwen_sweep_gives_hysteresis_alone():
     assert any(lo <= 40.0 and hi >= 33.0 for lo, hi in w["span_frequencies_hz"]), w
     assert any(a <= 2.6 <= b + 0.5 for a, b in w["time_spans_s"]), w["time_spans_s"]
     assert w["time_s"][1] - w["time_s"][0] < 6.0
+
+
+def test_final_boucwen_model_is_simulated_and_its_response_beats_the_baseline(multisine_run):
+    """The found Bouc-Wen element is simulated (identify.simulate steps it
+    along the path): the recorded force through the final model gives the
+    recorded displacement much better than through the linear baseline."""
+    rec, res, d = multisine_run
+    assert d["findings"][0]["parameters"]["form"] == "bouc_wen"
+    base = response_nrmse(rec, res.baseline)
+    final = response_nrmse(rec, res.final)
+    assert base is not None and final is not None
+    # Measured 0.30 -> 0.21 (a lightly damped resonance: the fitted J, 5 %
+    # low, moves it).
+    assert final < 0.8 * base, (base, final)
+    # The benchmark's own parameters in the same model give its response
+    # back (measured 0.048): what is left above is parameter error, not
+    # the simulation of the element.
+    true = res.final.copy()
+    true.coef.update(J=2.0, C1=10.0, K=5e4, kh=5e4)
+    true.nl["hysteresis"] = {"form": "bouc_wen", "a": 800.0, "d": -1100.0, "n": 1.0}
+    assert response_nrmse(rec, true) < 0.08

@@ -30,10 +30,13 @@ def to_simulation(model, q_range):
     """The model as simulator parameters, or None when it cannot be
     simulated (no positive inertia, or a term the simulator cannot carry).
     Returns (HingeParams, ExtraTerms, delay)."""
-    # Without free play: break points outside anything the record reaches.
+    # Without free play the three stiffnesses are equal and Eq. 3's elastic
+    # moment is K*(q - s1) everywhere: s1 = 0 makes it K*q (break points
+    # outside the record instead would add a moment K*|s1| and start the
+    # simulation far from its equilibrium). Free play sets its own.
     lo, hi = q_range
     span = hi - lo
-    sim = Setup(hinge=dict(K1=0.0, K2=0.0, K3=0.0, s1=lo - 10 * span, s2=hi + 10 * span, C1=0.0,
+    sim = Setup(hinge=dict(K1=0.0, K2=0.0, K3=0.0, s1=0.0, s2=max(hi, 0.0) + 10 * span + 1.0, C1=0.0,
                            Fc=0.0, P=0.0, J=0.0))
     for t in model.terms:
         if not lookup(t).simulate(t, model, sim):

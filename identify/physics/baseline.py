@@ -89,7 +89,7 @@ class LinearStiffness(Term):
         return K * q, np.full_like(q, K)
 
     def simulate(self, name, model, sim):
-        # Break points outside anything the record reaches (Setup's default).
+        # Equal stiffnesses, s1 = 0 (Setup's default): the moment is K*q.
         K = model.coef.get("K", 0.0)
         sim.hinge.update(K1=K, K2=K, K3=K)
         return True

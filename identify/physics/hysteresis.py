@@ -61,9 +61,12 @@ class Hysteresis(Term):
     def simulate(self, name, model, sim):
         c = model.coef
         if "kh" in c:
-            # identify.simulate has the Dahl element only: a Bouc-Wen or Iwan
-            # loop is not simulated rather than simulated wrong.
-            return False
+            # A Bouc-Wen or Iwan element, stepped along the simulated path by
+            # the same law it was fitted with (identify.hysteresis_step).
+            if c["kh"] > 0:
+                sim.extra.hysteresis_form = dict(model.nl["hysteresis"])
+                sim.extra.hysteresis_gain = c["kh"]
+            return True
         if c.get("Fh", 0.0) > 0:
             sim.extra.hysteresis_moment = c["Fh"]
             sim.extra.hysteresis_stiffness = c["Fh"] * model.nl["hysteresis"]
