@@ -14,7 +14,10 @@ break-point refinement and a second round of candidates), the usual worst
 case of a real search.
 
 Times are minima over ``--repeat`` interleaved rounds (explain, fit, explain,
-fit, ...), single-threaded BLAS.
+fit, ...), single-threaded BLAS. With ``--long`` each long record is run
+with a round's candidates on one process and on both cores (``workers``),
+interleaved; wall and CPU (the forked workers' included) are printed, with
+the load average beside them.
 
 Run:  /work/venv/bin/python benchmarks/explain_speed.py      (~1-2 min)
 """
@@ -73,9 +76,26 @@ def long_record(kind, n, fs, seed=7, noise=0.01):
                      segments=[Segment(index=0, kind=kind, first=0, last=n - 1)])
 
 
+def _cpu():
+    """CPU seconds of this process and its waited-for children (the forked
+    workers of a parallel round)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def _timed(rec, workers):
+    t, c = time.perf_counter(), _cpu()
+    found = [f["physics"] for f in build(explain(rec, workers=workers))["findings"]]
+    return time.perf_counter() - t, _cpu() - c, found
+
+
 def time_long(args):
     """The issue's long records: a 2e5-sample sweep and random record
-    (target <= 10 s) and a 1e6-sample stepped sine (target <= 60 s)."""
+    (target <= 10 s) and a 1e6-sample stepped sine (target <= 60 s).
+
+    Each is run on one process and on both cores (a round's candidates in
+    forked workers), interleaved, minima over --repeat: the ratio is the
+    second core's gain on this machine, at its load."""
     worst = {}
     cases = [("sweep 2e5", lambda: long_record("sweep", 200_000, 5000.0), TARGET_S),
              ("random 2e5", lambda: long_record("random", 200_000, 5000.0), TARGET_S)]
@@ -85,12 +105,20 @@ def time_long(args):
                       60.0))
     for name, make, target in cases:
         rec = make()
-        t = time.perf_counter()
-        found = [f["physics"] for f in build(explain(rec))["findings"]]
-        dt = time.perf_counter() - t
-        worst[name] = dt
-        print(f"  {name:17s} {rec.n_samples} samples: explain {dt:.1f} s (target <= {target:g} s: "
-              f"{'met' if dt <= target else 'NOT met'}); findings {found or 'none'}")
+        best = {1: (np.inf, np.inf), None: (np.inf, np.inf)}
+        found = {}
+        for _ in range(args.repeat):
+            for w in (1, None):
+                dt, cpu, found[w] = _timed(rec, w)
+                best[w] = (min(best[w][0], dt), min(best[w][1], cpu))
+        if found[1] != found[None]:
+            print(f"  {name}: findings DIFFER between 1 and 2 processes: {found[1]} / {found[None]}")
+        (d1, c1), (d2, c2) = best[1], best[None]
+        worst[name] = d2
+        print(f"  {name:17s} {rec.n_samples} samples: explain {d2:.1f} s wall, {c2:.1f} s CPU on both cores; "
+              f"{d1:.1f} s wall, {c1:.1f} s CPU on one (wall ratio {d1 / d2:.2f}); target <= {target:g} s: "
+              f"{'met' if d2 <= target else 'NOT met'}; findings {found[None] or 'none'}; "
+              f"load {os.getloadavg()[0]:.1f}")
     return worst
 
 

@@ -742,7 +742,10 @@ class Result:
     rejected: list = field(default_factory=list)
 
 
-def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
+def explain(rec, *, baseline="hinge", max_terms=4, workers=None) -> Result:
+    """``workers``: processes a round's candidates are spread over (None:
+    identify.fit.default_workers, ``IDENTIFY_WORKERS``); the result does not
+    depend on it."""
     pr = prepare(rec)
     if isinstance(baseline, str):
         model = Model(list(cat.BASELINES[baseline]))
@@ -773,7 +776,8 @@ def explain(rec, *, baseline="hinge", max_terms=4) -> Result:
     prog = _Progress()
     for i in range(len(rounds), len(rounds) + max_terms):
         cands = candidates(pr, model)
-        trials = try_round(pr, model, cands, cur_unit, lambda what, i=i: prog.say(f"round {i + 1}, {what}"))
+        trials = try_round(pr, model, cands, cur_unit, lambda what, i=i: prog.say(f"round {i + 1}, {what}"),
+                           workers=workers)
         if trials:
             # The context as trying them in one process leaves it.
             _update_context(pr, trials[-1].model)
