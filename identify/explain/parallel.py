@@ -55,7 +55,8 @@ def try_round(pr, model, cands, cur_unit, say, workers=None) -> list:
     _SHARED = [pr, model, cur_unit]
     trials: list = [None] * len(cands)
     try:
-        # One BLAS thread per process: the cores are the workers'.
+        # One BLAS thread per process: the cores are the workers' (explain
+        # holds it so already; kept here for a direct caller).
         with single_threaded_blas(), ProcessPoolExecutor(
                 min(n, len(cands)), mp_context=mp.get_context("fork")) as pool:
             futs = {pool.submit(_one, term, grid): j for j, (term, grid) in enumerate(cands)}

@@ -745,7 +745,15 @@ class Result:
 def explain(rec, *, baseline="hinge", max_terms=4, workers=None) -> Result:
     """``workers``: processes a round's candidates are spread over (None:
     identify.fit.default_workers, ``IDENTIFY_WORKERS``); the result does not
-    depend on it."""
+    depend on it. BLAS runs on one thread throughout: the parallelism is the
+    worker processes, and a threaded BLAS would sum products in another
+    order in one process than in several."""
+    from ..blas import single_threaded_blas
+    with single_threaded_blas():
+        return _explain(rec, baseline=baseline, max_terms=max_terms, workers=workers)
+
+
+def _explain(rec, *, baseline, max_terms, workers) -> Result:
     pr = prepare(rec)
     if isinstance(baseline, str):
         model = Model(list(cat.BASELINES[baseline]))
