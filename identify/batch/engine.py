@@ -41,15 +41,41 @@ class Outcome:
     elapsed_s: float = 0.0
 
 
+#: Dask settings of the local cluster's workers, against Dask's defaults:
+#:
+#: - ``MALLOC_TRIM_THRESHOLD_`` unset: Dask's nanny sets it to 64 KiB before
+#:   each worker starts, so that freed memory goes back to the system.  Set
+#:   at all, it also fixes glibc's mmap threshold at 128 KiB (no longer
+#:   dynamic): every numpy temporary above it (a 2 kHz channel of a few
+#:   seconds) is a fresh mmap, zeroed page by page on first touch and
+#:   unmapped when freed.  Measured: 8x the page faults of the same fit in
+#:   a plain process and +0.25 s of CPU on a 0.55 s fit (+45 %).  Unset,
+#:   the workers allocate as ``identify fit`` does.
+#: - the worker's statistical profiler off: it samples the running task's
+#:   stack every 10 ms on the worker's event loop (for the dashboard's
+#:   profile page): about 1 % of a core while a task runs (measured
+#:   0.03-0.06 s of CPU per fit where, on a loaded machine, a fit took 4 s).
+LOCAL_WORKER_CONFIG = {
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    "distributed.worker.profile.enabled": False,
+}
+
+
 def local_cluster(workers: int | None):
     """One single-threaded worker process per core (the fits hold the GIL
     in Python loops, so threads would not run them in parallel).  Dask's
     nanny sets OMP/MKL/OPENBLAS_NUM_THREADS=1 in each worker before it
-    starts (``distributed.nanny.pre-spawn-environ``)."""
-    from dask.distributed import LocalCluster
+    starts (``distributed.nanny.pre-spawn-environ``); see
+    :data:`LOCAL_WORKER_CONFIG` for what is changed from Dask's defaults."""
+    import dask
+    from dask.distributed import LocalCluster  # loads distributed's defaults first
     n = workers or os.cpu_count() or 1
-    return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                        dashboard_address=":0", silence_logs=40)
+    # The nanny reads the environment when it is made and hands the config
+    # to the worker processes it (re)starts, so the setting lasts the
+    # cluster's life.
+    with dask.config.set(LOCAL_WORKER_CONFIG):
+        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                            dashboard_address=":0", silence_logs=40)
 
 
 @contextlib.contextmanager
