@@ -41,7 +41,8 @@ class Outcome:
     elapsed_s: float = 0.0
 
 
-#: Dask settings of the local cluster's workers, against Dask's defaults:
+#: Dask settings of the local cluster (scheduler, nannies and workers),
+#: against Dask's defaults; each measured on 2 workers:
 #:
 #: - ``MALLOC_TRIM_THRESHOLD_`` unset: Dask's nanny sets it to 64 KiB before
 #:   each worker starts, so that freed memory goes back to the system.  Set
@@ -55,9 +56,16 @@ class Outcome:
 #:   stack every 10 ms on the worker's event loop (for the dashboard's
 #:   profile page): about 1 % of a core while a task runs (measured
 #:   0.03-0.06 s of CPU per fit where, on a loaded machine, a fit took 4 s).
-LOCAL_WORKER_CONFIG = {
+#: - the event loops' "tick" every 100 ms, not 20 ms, and the system monitor
+#:   every 2 s, not 0.5 s: both only watch (event-loop latency warnings, the
+#:   dashboard's graphs), and an idle local cluster burnt 0.073 CPU s per
+#:   second with the defaults against 0.037 with these -- CPU the fits
+#:   share on the same cores.
+LOCAL_CLUSTER_CONFIG = {
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
     "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "100ms",
+    "distributed.admin.system-monitor.interval": "2s",
 }
 
 
@@ -66,14 +74,14 @@ def local_cluster(workers: int | None):
     in Python loops, so threads would not run them in parallel).  Dask's
     nanny sets OMP/MKL/OPENBLAS_NUM_THREADS=1 in each worker before it
     starts (``distributed.nanny.pre-spawn-environ``); see
-    :data:`LOCAL_WORKER_CONFIG` for what is changed from Dask's defaults."""
+    :data:`LOCAL_CLUSTER_CONFIG` for what is changed from Dask's defaults."""
     import dask
     from dask.distributed import LocalCluster  # loads distributed's defaults first
     n = workers or os.cpu_count() or 1
     # The nanny reads the environment when it is made and hands the config
     # to the worker processes it (re)starts, so the setting lasts the
     # cluster's life.
-    with dask.config.set(LOCAL_WORKER_CONFIG):
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
         return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                             dashboard_address=":0", silence_logs=40)
 
