@@ -23,6 +23,7 @@ from identify.fin.concealed import Drive, fin_recording, simulate_true
 from identify.fin.finfile import read_fin_model, write_fin_model
 from identify.fin.model import build_model
 from identify.fin.newmark import simulate
+from identify.fin.sampling import STEPS_PER_SAMPLE, decimate, interpolate
 from identify.fin.tangent import branches, respond
 from identify.hinge import paper_hinge
 
@@ -134,10 +135,12 @@ def test_true_fin_simulator_without_an_effect_is_the_fin_simulation():
     hp = paper_hinge()
     fs, n = 10000.0, 2000
     F = 30 * np.sin(2 * np.pi * 70 * np.arange(n) / fs)
-    y, a, phi = simulate_true(m, hp, F, fs, 2)
-    Fs = np.interp(np.arange(2 * (n - 1) + 1) / (2 * fs), np.arange(n) / fs, F)
-    r = simulate(m, hp, lambda t: Fs, 1 / (2 * fs), 2 * (n - 1), locate_events=False)
-    assert np.max(np.abs(y - r.y[::2, 0])) < 1e-9 * np.max(np.abs(y))
+    S = 4
+    y, a, phi = simulate_true(m, hp, F, fs, S)
+    Fs = interpolate(F, S)
+    r = simulate(m, hp, lambda t: Fs, 1 / (S * fs), S * (n - 1), locate_events=False)
+    assert np.max(np.abs(y - decimate(r.y[:, 0], S))) < 1e-9 * np.max(np.abs(y))
+    assert np.max(np.abs(a - decimate(r.ydd[:, 0], S))) < 1e-9 * np.max(np.abs(a))
 
 
 # --- the checks of issue 13 ------------------------------------------------------
@@ -145,13 +148,14 @@ def test_true_fin_simulator_without_an_effect_is_the_fin_simulation():
 def _missing_mode_hz():
     """The truncated-mode case's missing mode as the recording shows it: the
     true fin's mode with no partner within 3 % in the reduced model, at the
-    frequency average-acceleration Newmark gives it (h = 50 µs)."""
+    frequency average-acceleration Newmark gives it (STEPS_PER_SAMPLE steps
+    per 100 µs sample)."""
     k2 = paper_hinge().K2
     true = build_model(1, 6).frequencies_hz(k2)
     red = build_model(1, 2).frequencies_hz(k2)
     miss = [f for f in true if f < 4000 and np.min(np.abs(red - f)) > 0.03 * f]
     assert len(miss) == 1
-    h = 5e-5
+    h = 1e-4 / STEPS_PER_SAMPLE
     return 2 / h * np.arctan(2 * np.pi * miss[0] * h / 2) / (2 * np.pi)
 
 

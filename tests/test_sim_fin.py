@@ -256,9 +256,11 @@ def test_the_models_simulation_under_the_measured_force_is_the_rigs_response(d, 
     """What ``explain --baseline FIN_MODEL`` relies on: the force sensor's
     force fed to ``newmark.simulate`` on the reduced model (the shaker left
     out) gives the rig's hinge rotation to 1e-5 and its tip acceleration to
-    1 % of its peak, through stick-slip (paper hinge) and the stops (Fc = 0)."""
+    1 % of its peak, through stick-slip (paper hinge) and the stops (Fc = 0).
+    Here both take one step per sample, so the trajectories are the same
+    recurrence (the rig's default 8 steps are test_sampling_*)."""
     from rigctl.sim.fin_structure import rest_state
-    ph = FinRigPhysics(RigConfig.from_dict(d))
+    ph = FinRigPhysics(RigConfig.from_dict({**d, "fin": {"steps_per_sample": 1}}))
     ph.set_amplifier(True, 10.0)
     ph.set_drive("SIN", 60.0, vpp)
     n = int(0.3 * FS)

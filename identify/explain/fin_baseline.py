@@ -24,11 +24,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import RecordingError
+from ..fin.sampling import STEPS_PER_SAMPLE, decimate, interpolate
 from ..physics.structural import FinTerm, fin_catalogue, fin_term
 from .search import MAX_FOLDS, MAX_P, MIN_GAIN, Trial, sign_flip_p, solve_normal
 
-#: Newmark steps per recorded sample (the force is interpolated linearly).
-OVERSAMPLE = 2
+#: Newmark steps per recorded sample (the force band-limited-interpolated,
+#: the outputs low-passed before decimation: identify.fin.sampling).
+OVERSAMPLE = STEPS_PER_SAMPLE
 #: Statistical units (blocks of the record).
 N_BLOCKS = 16
 #: Analysis band: up to this share of the sample rate (the anti-alias range).
@@ -80,7 +82,7 @@ class FinContext:
         self.n_steps = OVERSAMPLE * (self.n - 1)
         ts = np.arange(self.n) / self.fs
         self.t_steps = self.h * np.arange(self.n_steps + 1)
-        self.F_steps = np.interp(self.t_steps, ts, self.force)
+        self.F_steps = interpolate(self.force, OVERSAMPLE)
         self.time_s = rec.start_time_s + ts
         self.y_rec = self._band(np.column_stack([rec_ch[c] for c in CHANNELS]))
         self.node_rows = _b_node_rows(model)
@@ -148,13 +150,10 @@ class FinContext:
         return y
 
     def process(self, w_steps, a_steps) -> np.ndarray:
-        """Simulated outputs at the recorded samples, in the analysis band.
-        The acceleration is smoothed by [1/4, 1/2, 1/4] before decimation:
-        the stiff modes' step-to-step ringing (sign alternating every step)
-        would otherwise alias into the band."""
-        a = np.convolve(a_steps, [0.25, 0.5, 0.25], mode="same")
-        a[0], a[-1] = a_steps[0], a_steps[-1]
-        return self._band(np.column_stack([w_steps[::OVERSAMPLE], a[::OVERSAMPLE]]))
+        """Simulated outputs at the recorded samples, in the analysis band:
+        low-passed at the step rate before decimation (flat to 0.4·fs), so the
+        stiff modes' step-to-step ringing does not alias into the band."""
+        return self._band(decimate(np.column_stack([w_steps, a_steps]), OVERSAMPLE))
 
     def _band(self, y):
         from ..spectral import apply

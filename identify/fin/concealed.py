@@ -22,6 +22,7 @@ import numpy as np
 
 from ..recording import Recording, Segment
 from .newmark import operator
+from .sampling import STEPS_PER_SAMPLE, decimate, interpolate
 
 EFFECTS = ("none", "truncated_mode", "interface_stiffness", "nonproportional_damping",
            "cubic_stiffness", "sensor_delay")
@@ -34,7 +35,7 @@ class Drive:
     level_n: float = 30.0             # tip force rms, N
     band_hz: tuple = (10.0, 3000.0)   # band of the random force
     noise: float = 0.003              # sensor noise std, share of each channel's rms
-    oversample: int = 2
+    oversample: int = STEPS_PER_SAMPLE
 
 
 def random_force(drive: Drive, seed: int) -> np.ndarray:
@@ -53,10 +54,11 @@ def random_force(drive: Drive, seed: int) -> np.ndarray:
     return x
 
 
-def simulate_true(model, hinge, F_samples, fs, oversample=2, extra_moment=None):
-    """Tip w and its acceleration at the samples (acceleration smoothed over
-    three steps before decimation, as a sensor's anti-alias filter would),
-    and the hinge rotation, for the force at the samples."""
+def simulate_true(model, hinge, F_samples, fs, oversample=STEPS_PER_SAMPLE, extra_moment=None):
+    """Tip w and its acceleration at the samples (low-passed at the step rate
+    before decimation, as a digitizer's front end would: identify.fin.sampling),
+    and the hinge rotation, for the force at the samples (band-limited
+    interpolation between them)."""
     from .events import region, solve_step
     M, e = model.M, model.e
     n = M.shape[0]
@@ -67,8 +69,7 @@ def simulate_true(model, hinge, F_samples, fs, oversample=2, extra_moment=None):
     op = operator(M, C, K, e, model.b_tip, h)
     ope = operator(M, C, K, e, e, h)             # the extra hinge moment's channel
     ns = oversample * (len(F_samples) - 1)
-    t = h * np.arange(ns + 1)
-    F = np.interp(t, np.arange(len(F_samples)) / fs, F_samples)
+    F = interpolate(np.asarray(F_samples, float), oversample)
     ip, iv = n - 1, 2 * n - 1
     x = np.zeros(3 * n)
     from .newmark import _elastic_rest
@@ -88,9 +89,8 @@ def simulate_true(model, hinge, F_samples, fs, oversample=2, extra_moment=None):
         x = p + op.w * rho
         branch = (j, s)
         y[k + 1], a[k + 1], phi[k + 1] = b @ x[:n], b @ x[2 * n:], x[ip]
-    a_s = np.convolve(a, [0.25, 0.5, 0.25], mode="same")
-    a_s[0], a_s[-1] = a[0], a[-1]
-    return y[::oversample], a_s[::oversample], phi[::oversample]
+    ya = decimate(np.column_stack([y, a]), oversample)
+    return ya[:, 0], ya[:, 1], phi[::oversample]
 
 
 def _node_row(model, node):

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from identify.fin.sampling import CausalDecimator
 from identify.fin.stepper import HingeStepper
 from identify.hinge import HingeParams
 
@@ -124,7 +125,13 @@ class FinRigPhysics(RigPhysics):
         self.sensors = SensorChain(cfg, np.random.default_rng(seeds[1]))
         self.rig = rig = build_fin_rig(cfg, self.hinge)
         x0 = rest_state(rig, self.hinge)
-        mk = lambda C, load: HingeStepper(rig.M, C, rig.K, rig.e, load, self.hinge, self.h, x0=x0)
+        #: Newmark steps per sample: the sensor signals are the step-rate ones
+        #: low-passed and sampled (identify.fin.sampling), a delay of
+        #: DELAY_SAMPLES on every sensor channel; the truth is at the samples
+        self.steps = S = int(cfg.fin.steps_per_sample)
+        self._front_end = CausalDecimator(S, 5)
+        self._front_end_out: np.ndarray | None = None      # sampled values not yet handed out
+        mk = lambda C, load: HingeStepper(rig.M, C, rig.K, rig.e, load, self.hinge, self.h / S, x0=x0)
         clamp = mk(rig.C_clamp, rig.load_clamp)
         # one stepper per electrical regime (clamp+ and clamp- share theirs)
         self._steppers = {ELEC_FREE: mk(rig.C, rig.load), ELEC_OFF: mk(rig.C_off, 0.0 * rig.load),
@@ -201,9 +208,10 @@ class FinRigPhysics(RigPhysics):
             raise ValueError(f"n_samples must be >= 0, got {n}")
         with one_blas_thread():
             truth = self._simulate(n)
-        si = {"force": truth["force_n"], "displacement": truth["tip_w"],
-              "acceleration": truth["tip_a"], "drive": truth["generator_v"],
-              "current": truth["coil_current_a"]}
+        sensed = truth.pop("_sensed")
+        si = {"force": sensed[:, 0], "displacement": sensed[:, 1],
+              "acceleration": sensed[:, 2], "drive": sensed[:, 3],
+              "current": sensed[:, 4]}
         out = self.sensors.process(si)
         if with_truth:
             out.update(truth)
@@ -226,19 +234,32 @@ class FinRigPhysics(RigPhysics):
         stuck[0] = self._stepper.stuck
         code = np.empty(n + 1, dtype=np.int8)        # index into _MODES of every sample
         code[0] = _MODES.index(self._elec)
+        S = self.steps
+        frac = np.arange(1, S + 1) / S
+        # the command held linearly between samples (a DAC's first-order hold)
+        if self._front_end_out is None:
+            self._front_end_out = self._front_end.process(self._sensed_rows(Xa[:1], ug[:1]))
+        sensed_parts = [self._front_end_out]
         pos = 0
         while pos < n:
             mode, st = self._elec, self._stepper
             m = min(n - pos, REGIME_CHECK_SAMPLES)
+            Vs = V[pos:pos + 1 + m]
+            Vsub = (Vs[:-1, None] + frac[None, :] * np.diff(Vs)[:, None]).ravel()
+            gs = ug[pos:pos + 1 + m]
+            gsub = (gs[:-1, None] + frac[None, :] * np.diff(gs)[:, None]).ravel()
             if mode == ELEC_FREE:
                 st.set_load(float(V[pos]))
-                Xs = st.run(V[pos + 1:pos + 1 + m])
+                Xsub = st.run(Vsub)
             else:
-                Xs = st.run(np.full(m, self._mode_load(mode, 0.0)))
+                Xsub = st.run(np.full(m * S, self._mode_load(mode, 0.0)))
+            Xs = Xsub[S - 1::S]
             k, new = self._regime_change(mode, Xs, V[pos + 1:pos + 1 + m], R_coil, Bl, iq, iva)
             last = m if k is None else k + 1
+            sensed_parts.append(self._front_end.process(
+                self._sensed_rows(Xsub[:last * S], gsub[:last * S])))
             Xa[pos + 1:pos + 1 + last] = Xs[:last]
-            stuck[pos + 1:pos + 1 + last] = st.last_friction[:last] == 0
+            stuck[pos + 1:pos + 1 + last] = st.last_friction[S - 1::S][:last] == 0
             code[pos + 1:pos + 1 + last] = _MODES.index(mode)
             if mode in (ELEC_CLAMP_POS, ELEC_CLAMP_NEG):
                 self._clamp_samples += last
@@ -251,13 +272,16 @@ class FinRigPhysics(RigPhysics):
                 self._count("trip_over_current")
             else:
                 self._count(new if new != ELEC_FREE else "release")
-            self._switch(new, Xs[k], (int(st.last_region[k]), int(st.last_friction[k])),
-                         float(st.last_rho[k]), float(V[s]))
+            j = (k + 1) * S - 1
+            self._switch(new, Xs[k], (int(st.last_region[j]), int(st.last_friction[j])),
+                         float(st.last_rho[j]), float(V[s]))
             Xa[s] = self._stepper.x
             code[s] = _MODES.index(new)
             pos = s
         self._sample += n
         self.event_counts["hinge"] = self.events
+        allv = np.concatenate(sensed_parts)
+        sensed, self._front_end_out = allv[:n], allv[n:]
         X = Xa[:n]
         I = X[:, iq]
         c = code[:n]
@@ -279,8 +303,15 @@ class FinRigPhysics(RigPhysics):
             theta=u[:, ip].copy(), theta_dot=v[:, ip].copy(), theta_ddot=a[:, ip].copy(),
             tip_w=u @ rig.tip, tip_a=a @ rig.tip, force_n=rig.stinger_force(X),
             generator_v=ug[:n].copy(), amplifier_v=v_amp, coil_current_a=I.copy(),
-            armature_m=u[:, rig.i_xa].copy(), stuck=stuck[:n],
+            armature_m=u[:, rig.i_xa].copy(), stuck=stuck[:n], _sensed=sensed,
         )
+
+    def _sensed_rows(self, X, drive):
+        """The sensor signals (force, tip w, tip a, drive, current) of step
+        states, before the front end's filter."""
+        rig, N = self.rig, self.rig.n
+        return np.column_stack([rig.stinger_force(X), X[:, :N] @ rig.tip, X[:, 2 * N:] @ rig.tip,
+                                drive, X[:, N + rig.i_q]])
 
     def _regime_change(self, mode, Xs, Vs, R_coil, Bl, iq, iva):
         """(index into Xs, new regime) of the first sample that leaves ``mode``, or (None, mode).
