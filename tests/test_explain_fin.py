@@ -23,7 +23,7 @@ from identify.fin.concealed import Drive, fin_recording, simulate_true
 from identify.fin.finfile import read_fin_model, write_fin_model
 from identify.fin.model import build_model
 from identify.fin.newmark import simulate
-from identify.fin.sampling import STEPS_PER_SAMPLE, decimate, interpolate
+from identify.fin.sampling import decimate, interpolate, steps_for
 from identify.fin.tangent import branches, respond
 from identify.hinge import paper_hinge
 
@@ -148,14 +148,14 @@ def test_true_fin_simulator_without_an_effect_is_the_fin_simulation():
 def _missing_mode_hz():
     """The truncated-mode case's missing mode as the recording shows it: the
     true fin's mode with no partner within 3 % in the reduced model, at the
-    frequency average-acceleration Newmark gives it (STEPS_PER_SAMPLE steps
+    frequency average-acceleration Newmark gives it (steps_for(10 kHz) steps
     per 100 µs sample)."""
     k2 = paper_hinge().K2
     true = build_model(1, 6).frequencies_hz(k2)
     red = build_model(1, 2).frequencies_hz(k2)
     miss = [f for f in true if f < 4000 and np.min(np.abs(red - f)) > 0.03 * f]
     assert len(miss) == 1
-    h = 1e-4 / STEPS_PER_SAMPLE
+    h = 1e-4 / steps_for(1e4)
     return 2 / h * np.arctan(2 * np.pi * miss[0] * h / 2) / (2 * np.pi)
 
 

@@ -2,7 +2,7 @@
 coupled nonlinear fin.
 
 The fin is simulated under the recorded tip force (identify.fin.newmark,
-``OVERSAMPLE`` steps per sample) and compared with the recorded tip
+``identify.fin.sampling.steps_for(fs)`` steps per sample) and compared with the recorded tip
 displacement and acceleration. The misfit is the recorded minus simulated
 response, both channels through the same band, each scaled by the
 baseline's misfit on it so both count alike. A candidate from the fin
@@ -24,17 +24,21 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import RecordingError
-from ..fin.sampling import STEPS_PER_SAMPLE, decimate, interpolate
+from ..fin.sampling import decimate, interpolate, steps_for
 from ..physics.structural import FinTerm, fin_catalogue, fin_term
 from .search import MAX_FOLDS, MAX_P, MIN_GAIN, Trial, sign_flip_p, solve_normal
 
-#: Newmark steps per recorded sample (the force band-limited-interpolated,
-#: the outputs low-passed before decimation: identify.fin.sampling).
-OVERSAMPLE = STEPS_PER_SAMPLE
 #: Statistical units (blocks of the record).
 N_BLOCKS = 16
-#: Analysis band: up to this share of the sample rate (the anti-alias range).
+#: Analysis band: up to this share of the sample rate (the anti-alias range) ...
 LOWPASS_SHARE = 0.4
+#: ... and no higher than the force's spectrum stays this far (power) above
+#: its floor: above that the simulated response is the model's reply to the
+#: force sensor's noise, which the structure never felt (errors in the
+#: input), and a term fitted there explains noise. Measured on a rig record
+#: driven 10-400 Hz: residual/recorded acceleration 0.3-1 % below 1 kHz,
+#: 7-50 % above it where the force is at its noise floor.
+FORCE_SNR_POWER = 1e4
 #: Below this the record's start from rest and any sensor drift are left out.
 HIGHPASS_HZ = 5.0
 #: Samples left out at each end (filter edges), share of the record.
@@ -73,16 +77,19 @@ class FinContext:
         if self.n < 20 * N_BLOCKS:
             raise RecordingError(rec.source, f"{self.n} samples are too few for the fin comparison "
                                  f"(expected at least {20 * N_BLOCKS})")
-        self.h = 1.0 / (OVERSAMPLE * self.fs)
-        self.lowpass_hz = LOWPASS_SHARE * self.fs
+        # Newmark steps per sample (the force band-limited-interpolated, the
+        # outputs low-passed before decimation: identify.fin.sampling)
+        self.steps = steps_for(self.fs)
+        self.h = 1.0 / (self.steps * self.fs)
         rec_ch = {c: _undo_latency(rec, c) for c in ("force",) + CHANNELS}
         self.force = rec_ch["force"]
         if not np.all(np.isfinite(self.force)):
             raise RecordingError(rec.source, "channel 'force' holds non-finite samples")
-        self.n_steps = OVERSAMPLE * (self.n - 1)
+        self.lowpass_hz = force_band_top(self.force, self.fs)
+        self.n_steps = self.steps * (self.n - 1)
         ts = np.arange(self.n) / self.fs
         self.t_steps = self.h * np.arange(self.n_steps + 1)
-        self.F_steps = interpolate(self.force, OVERSAMPLE)
+        self.F_steps = interpolate(self.force, self.steps)
         self.time_s = rec.start_time_s + ts
         self.y_rec = self._band(np.column_stack([rec_ch[c] for c in CHANNELS]))
         self.node_rows = _b_node_rows(model)
@@ -153,7 +160,7 @@ class FinContext:
         """Simulated outputs at the recorded samples, in the analysis band:
         low-passed at the step rate before decimation (flat to 0.4·fs), so the
         stiff modes' step-to-step ringing does not alias into the band."""
-        return self._band(decimate(np.column_stack([w_steps, a_steps]), OVERSAMPLE))
+        return self._band(decimate(np.column_stack([w_steps, a_steps]), self.steps))
 
     def _band(self, y):
         from ..spectral import apply
@@ -215,6 +222,26 @@ class FinContext:
             self._cols["rates"] = np.column_stack([apply(self.y_sim[:, j], self.fs, derivative=1)
                                                    for j in range(2)])
         return self._cols["rates"]
+
+
+def force_band_top(force, fs) -> float:
+    """Top of the analysis band [Hz]: the highest frequency below
+    LOWPASS_SHARE·fs where the force's spectrum (Welch, ~20 Hz resolution,
+    smoothed over 5 bins) is FORCE_SNR_POWER above its lowest level in
+    HIGHPASS_HZ … LOWPASS_SHARE·fs (the noise floor, or the weakest drive)."""
+    from scipy.signal import welch
+    top = LOWPASS_SHARE * fs
+    nper = int(min(len(force), 2 ** int(np.ceil(np.log2(fs / 20.0)))))
+    f, P = welch(np.asarray(force, float) - np.mean(force), fs, nperseg=nper)
+    P = np.convolve(P, np.ones(5) / 5, mode="same")
+    inb = (f >= HIGHPASS_HZ) & (f <= top)
+    if not inb.any():
+        return top
+    floor = float(P[inb].min())
+    ok = np.flatnonzero(inb & (P >= FORCE_SNR_POWER * max(floor, 1e-300)))
+    if ok.size == 0:
+        return top
+    return float(min(top, max(f[ok[-1]], 10 * HIGHPASS_HZ)))
 
 
 def _b_node_rows(model) -> dict:

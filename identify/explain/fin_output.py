@@ -100,8 +100,8 @@ def where(fc, before: list, after: list) -> dict:
         out["frequency_peak_hz"] = float(f[int(np.argmax(d))])
         out["frequency_basis"] = "band of the residual spectrum the improvement comes from"
     # hinge state at the samples (baseline simulation)
-    phi = fc.phi[::fb.OVERSAMPLE][fc.keep]
-    dphi = fc.dphi[::fb.OVERSAMPLE][fc.keep]
+    phi = fc.phi[::fc.steps][fc.keep]
+    dphi = fc.dphi[::fc.steps][fc.keep]
     h = fc.hinge
     reg = np.where(phi < h.s1, 0, np.where(phi > h.s2, 2, 1))
     gp = np.maximum(g, 0.0)

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..recording import Recording, Segment
 from .newmark import operator
-from .sampling import STEPS_PER_SAMPLE, decimate, interpolate
+from .sampling import decimate, interpolate, steps_for
 
 EFFECTS = ("none", "truncated_mode", "interface_stiffness", "nonproportional_damping",
            "cubic_stiffness", "sensor_delay")
@@ -35,7 +35,7 @@ class Drive:
     level_n: float = 30.0             # tip force rms, N
     band_hz: tuple = (10.0, 3000.0)   # band of the random force
     noise: float = 0.003              # sensor noise std, share of each channel's rms
-    oversample: int = STEPS_PER_SAMPLE
+    oversample: int = 0               # Newmark steps per sample; 0: sampling.steps_for(fs)
 
 
 def random_force(drive: Drive, seed: int) -> np.ndarray:
@@ -54,12 +54,13 @@ def random_force(drive: Drive, seed: int) -> np.ndarray:
     return x
 
 
-def simulate_true(model, hinge, F_samples, fs, oversample=STEPS_PER_SAMPLE, extra_moment=None):
+def simulate_true(model, hinge, F_samples, fs, oversample=0, extra_moment=None):
     """Tip w and its acceleration at the samples (low-passed at the step rate
     before decimation, as a digitizer's front end would: identify.fin.sampling),
     and the hinge rotation, for the force at the samples (band-limited
     interpolation between them)."""
     from .events import region, solve_step
+    oversample = int(oversample) or steps_for(fs)
     M, e = model.M, model.e
     n = M.shape[0]
     h = 1.0 / (oversample * fs)

@@ -8,7 +8,7 @@ carries the undamped stiff modes' step-to-step ringing aliased into the
 band. Measured on a 2 s random record at 10240 S/s, NRMSE of the tip
 acceleration (5 Hz … 0.4·fs) against 32 steps/sample: 1 step 14 %,
 2 steps 10–13 %; with this filter 4 steps 3.5 %, 8 steps 0.9 %, 16 steps
-0.2 %. 4 is the default: the rig must step in real time (measured 0.43 s
+0.2 %. 4 (a 40.96 kHz step rate, ``steps_for``) is the default: the rig must step in real time (measured 0.43 s
 per second of record at 4 steps, 1.66 s at 8, load ~5 on 2 cores); the
 rig and the fin baseline take the same steps, so they agree to the
 recurrence, and 3.5 % is the baseline's own error against a converged
@@ -27,8 +27,16 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal
 
-#: Newmark steps per recorded sample, on the rig and in the fin baseline.
+#: Newmark step rate [Hz] at least: steps per sample = ceil(this / fs)
+#: (4 at 10.24 kS/s, 1 at 51.2 kS/s), on the rig and in the fin baseline.
+MIN_STEP_RATE_HZ = 40960.0
+#: steps per sample at the 10.24 kS/s of the random plans (and of the tests)
 STEPS_PER_SAMPLE = 4
+
+
+def steps_for(fs: float) -> int:
+    """Newmark steps per sample at sample rate ``fs``."""
+    return max(1, int(np.ceil(MIN_STEP_RATE_HZ / float(fs) - 1e-9)))
 #: FIR half-length in samples (the causal filter's delay).
 DELAY_SAMPLES = 12
 

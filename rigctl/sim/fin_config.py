@@ -69,8 +69,8 @@ class FinConfig:
     #: Newmark steps per sample; the sensor signals are low-passed at the step
     #: rate before sampling (identify.fin.sampling: 1 step/sample put B's high
     #: modes kHz off and aliased the stiff modes' ringing: 14 % acceleration error;
-    #: 4 keeps the rig in real time)
-    steps_per_sample: int = 4
+    #: 0 = ceil(40960 Hz / fs), 4 at 10.24 kS/s, keeps the rig in real time)
+    steps_per_sample: int = 0
     interface_stiffness: InterfaceStiffness = field(default_factory=InterfaceStiffness)
     nonproportional_damping: NonproportionalDamping = field(default_factory=NonproportionalDamping)
 
@@ -79,8 +79,8 @@ class FinConfig:
             raise ValueError(f"fin.modes_a must be >= 0 and fin.modes_b >= 1, got "
                              f"{self.modes_a} and {self.modes_b}")
         if isinstance(self.steps_per_sample, bool) or not isinstance(self.steps_per_sample, int) \
-                or not 1 <= self.steps_per_sample <= 64:
-            raise ValueError(f"fin.steps_per_sample must be an integer in [1, 64], got {self.steps_per_sample!r}")
+                or not 0 <= self.steps_per_sample <= 64:
+            raise ValueError(f"fin.steps_per_sample must be an integer in [0, 64] (0: automatic), got {self.steps_per_sample!r}")
         if self.extra_modes_b < 0:
             raise ValueError(f"fin.extra_modes_b must be >= 0, got {self.extra_modes_b}")
         if not 0.0 <= self.zeta < 1.0:

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from identify.fin.sampling import CausalDecimator
+from identify.fin.sampling import CausalDecimator, steps_for
 from identify.fin.stepper import HingeStepper
 from identify.hinge import HingeParams
 
@@ -128,7 +128,7 @@ class FinRigPhysics(RigPhysics):
         #: Newmark steps per sample: the sensor signals are the step-rate ones
         #: low-passed and sampled (identify.fin.sampling), a delay of
         #: DELAY_SAMPLES on every sensor channel; the truth is at the samples
-        self.steps = S = int(cfg.fin.steps_per_sample)
+        self.steps = S = int(cfg.fin.steps_per_sample) or steps_for(self.fs)
         self._front_end = CausalDecimator(S, 5)
         self._front_end_out: np.ndarray | None = None      # sampled values not yet handed out
         mk = lambda C, load: HingeStepper(rig.M, C, rig.K, rig.e, load, self.hinge, self.h / S, x0=x0)
