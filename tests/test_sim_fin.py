@@ -291,3 +291,34 @@ def test_free_fin_hangs_on_its_suspension_with_its_own_modes():
     H, _ = _dwell(ph, fz, 0.05, settle_s=0.8)
     C = fm.C + 0.02 * np.outer(fm.e, fm.e)
     assert abs(H / accelerance(fm.M, C, Ks, fm.b_tip, fz) - 1) < 5e-3
+
+
+def test_sampling_filter_is_flat_in_band_and_the_rig_delays_every_channel_alike():
+    """identify.fin.sampling: band-limited interpolation and zero-phase
+    decimation within 1e-3 of a sine up to 0.4·fs; the causal front end is
+    the same filter delayed by DELAY_SAMPLES exactly; steps from the rate."""
+    from identify.fin.sampling import (
+        DELAY_SAMPLES,
+        CausalDecimator,
+        decimate,
+        interpolate,
+        steps_for,
+    )
+    fs, S, n = 10240.0, 4, 4000
+    assert (steps_for(10240.0), steps_for(51200.0), steps_for(1e4)) == (4, 1, 5)
+    t, ts = np.arange(n) / fs, np.arange((n - 1) * S + 1) / (S * fs)
+    inner = slice(400, -400)
+    for f in (50.0, 1000.0, 4000.0):
+        x, xs = np.sin(2 * np.pi * f * t), np.sin(2 * np.pi * f * ts)
+        assert np.abs(interpolate(x, S) - xs)[S * 400:-S * 400].max() < 1e-3
+        assert np.abs(decimate(xs, S) - x)[inner].max() < 1e-3
+        c = CausalDecimator(S, 1)
+        y = np.concatenate([c.process(xs[:1, None]), c.process(xs[1:777, None]), c.process(xs[777:, None])])[:, 0]
+        assert np.abs(y[DELAY_SAMPLES:] - x[:-DELAY_SAMPLES])[inner].max() < 1e-3
+    # a mode far above Nyquist (the stiff ringing) is suppressed, not aliased
+    assert np.abs(decimate(np.sin(2 * np.pi * 9000.0 * ts), S))[inner].max() < 0.01
+
+
+def test_bad_steps_per_sample_is_a_one_line_config_error():
+    with pytest.raises(ValueError, match="fin.steps_per_sample"):
+        RigConfig.from_dict({"fin": {"steps_per_sample": 100}})
