@@ -82,7 +82,7 @@ def one_mode_hz(f, H, lo, hi):
 
 def test_random_run_shows_the_fin_modes_at_the_model_frequencies(tmp_path, model):
     """Linear hinge K2, 2 N rms 10-1500 Hz: the H1 peaks of the first three
-    modes within 1 % (1 Hz lines), a one-mode fit of the first within 1 %."""
+    modes within 1 % plus half a line (1 Hz lines), a one-mode fit of the first within 1 %."""
     out = _run(tmp_path, "wide", LINEAR_TOML, "random", "--levels", "2", "--level-units", "N",
                "--band", "10,1500", "--duration", "6", "--rest", "0.1")
     fs, segs = _segments(out, "random")
@@ -92,7 +92,8 @@ def test_random_run_shows_the_fin_modes_at_the_model_frequencies(tmp_path, model
     for fk in fm:
         b = (f >= 0.8 * fk) & (f <= 1.2 * fk)
         peak = f[b][np.argmax(np.abs(H[b]))]
-        assert abs(peak / fk - 1) < 0.01, (peak, fk)
+        # 1 % of the mode plus half a 1 Hz line: the peak can only sit on a line
+        assert abs(peak - fk) < 0.01 * fk + 0.5 * (f[1] - f[0]), (peak, fk)
     assert abs(one_mode_hz(f, H, 30, 120) / fm[0] - 1) < 0.01
 
 
