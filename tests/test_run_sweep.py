@@ -69,7 +69,11 @@ def test_sweep_up_down_two_levels_resonance_moves_with_level(tmp_path):
     plan = tmp_path / "fig2.toml"
     plan.write_text(PLAN)
     out = tmp_path / "SWEEP.h5"
-    r = subprocess.run([RIGCTL, "run", str(plan), "--sim", "--fast", "--out", str(out)],
+    # real time, not --fast: with --fast the digitizer's thread advances the
+    # physics as fast as it can, so how far it runs ahead of the level
+    # controller's commands depends on the machine, and on a fast idle one the
+    # control lagged through the resonance (level 9.5 N for a 6 N target)
+    r = subprocess.run([RIGCTL, "run", str(plan), "--sim", "--out", str(out)],
                        capture_output=True, text=True, timeout=300,
                        env=dict(os.environ, PYTHONUNBUFFERED="1"))
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr
