@@ -481,6 +481,54 @@ def _shifted_pieces(pr, channel):
     return pr.shifted[channel]
 
 
+#: Size of the coupling perturbation, as a share of the channel's RMS over
+#: its integral's: small enough that nothing the pipeline decides from the
+#: data (segments, noise floors, bands) moves, large against rounding.
+COUPLING_STEP = 1e-4
+
+
+def coupling_terms(pr):
+    """ac_coupling:<channel> for every channel of the recording that can
+    be AC-coupled (identify.physics.coupling), its columns built."""
+    from ..physics.coupling import COUPLED, coefficient
+    names = []
+    for ch in pr.rec.channels:
+        if ch in COUPLED:
+            name = f"ac_coupling:{ch}"
+            pr.ctx.chain_cols[name] = {coefficient(name): coupling_column(pr, ch)}
+            names.append(name)
+    return names
+
+
+def coupling_column(pr, channel):
+    """How the kept samples of the channel's state (the load for a force,
+    the acceleration for an accelerometer) change per unit corner of a
+    first-order high-pass on ``channel``: the recording is re-derived with
+    the channel plus a small multiple of its running integral, through
+    every step the recording itself went through."""
+    from dataclasses import replace
+
+    from scipy.integrate import cumulative_trapezoid
+
+    from ..physics.coupling import COUPLED
+    rec = pr.rec
+    x = np.asarray(rec.channels[channel], float)
+    # From the record's start, not demeaned: a coupled sensor read from rest
+    # satisfies true = measured + wc * this integral exactly, and a record
+    # whose drive is not zero-mean (a ramped sine, an offset) is common.
+    integral = cumulative_trapezoid(x, dx=1.0 / rec.sample_rate_hz, initial=0.0)
+    eps = COUPLING_STEP * max(float(np.std(x)), 1e-300) / max(float(np.std(integral)), 1e-300)
+    moved = replace(rec, channels={**rec.channels, channel: x + eps * integral})
+    pieces = _pieces(moved, pr.plan, keeps=[p.keep for p in pr.ctx.pieces])[0]
+    state = COUPLED[channel]
+    new = np.concatenate([getattr(p, state)[p.keep] for p in pieces])
+    d = (new - pr.ctx.stack(state)) / eps
+    # The true load is the measured one plus wc times this; the model's
+    # load balance is y = ... so a force coupling enters with a minus sign
+    # (coefficient +wc), an accelerometer's through the inertia (+J*wc).
+    return -d if state == "load" else d
+
+
 def delay_column(pr, model, channel):
     """How the model's misfit changes when ``channel`` is advanced, through
     the whole pipeline (cycle averaging, fusion, filters), per second of
@@ -516,7 +564,10 @@ def try_term(pr, model, term, grid, base_unit):
         # An optimum on the edge of the grid is not located: the data ask for
         # something outside the catalogue entry's range, not for this entry.
         at_edge = not (grid[0] * 1.02 < m.nl[term] < grid[-1] / 1.02)
-    m = fit(pr, m)
+    # A term that changes the elastic law moves the break points the model
+    # was fitted with (a cubic's softening is partly taken by a wider gap):
+    # it is scored at its own break points, as it would be once accepted.
+    m = fit(pr, m, refine_breaks=_changes_elastic(T))
     r, folds = heldout_fit(pr, m)
     tr = _trial(term, m, unit_mse(pr, r), base_unit)
     tr.at_edge = at_edge
@@ -524,6 +575,11 @@ def try_term(pr, model, term, grid, base_unit):
     if term.startswith("sensor_delay:"):
         tr.built_on = model
     return tr
+
+
+def _changes_elastic(T) -> bool:
+    from ..physics import Term as _Term
+    return type(T).elastic is not _Term.elastic
 
 
 def validity(pr, term, m, folds):
@@ -762,6 +818,9 @@ def _explain(rec, *, baseline, max_terms, workers) -> Result:
         model = Model(list((baseline + Terms()).names))
     else:
         model = baseline
+    # The measurement chain's AC coupling, a nuisance of every baseline.
+    model = model.copy()
+    model.terms = model.terms + [t for t in coupling_terms(pr) if t not in model.terms]
     model = fit(pr, model)
     # Weights from the baseline's in-sample misfit per unit, then refit.
     mse_u = unit_mse(pr, residual(pr, model))
