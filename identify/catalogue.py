@@ -90,8 +90,9 @@ class Context:
     #: sensor_delay:<channel> -> its column over the kept samples (built by
     #: explain through the whole pipeline, see explain.delay_column).
     delay_cols: dict = field(default_factory=dict)
-    #: ac_coupling:<channel> -> its columns over the kept samples (built
-    #: through the whole pipeline, see explain.search.coupling_column).
+    #: ac_coupling:<channel> -> {coefficient: [its column on every sample
+    #: of each piece]} (built through the whole pipeline, see
+    #: explain.search.coupling_column).
     chain_cols: dict = field(default_factory=dict)
     #: Columns that depend on the states only, by (term, nonlinear value).
     cache: dict = field(default_factory=dict)
@@ -106,8 +107,6 @@ def columns(term: str, ctx: Context, nl=None) -> dict:
     """Columns of ``term`` over the kept samples of all pieces."""
     if term in ctx.delay_cols:
         return {"delay_s": ctx.delay_cols[term]}
-    if term in ctx.chain_cols:
-        return ctx.chain_cols[term]
     key = (term, _hashable(nl))
     cacheable = lookup(term).cacheable
     if cacheable and key in ctx.cache:
@@ -130,6 +129,8 @@ def _hashable(nl):
 
 
 def piece_columns(term: str, ctx: Context, k: int, p: Piece, nl) -> dict:
+    if term in ctx.chain_cols:
+        return {n: c[k][p.keep] for n, c in ctx.chain_cols[term].items()}
     t = lookup(term)
     cols = t.columns(p, nl, ctx, k, term)
     if t.pointwise:

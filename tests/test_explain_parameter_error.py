@@ -4,6 +4,7 @@ comes first (parameter_error, naming which are off and by how much), then
 physics is searched on top."""
 
 import json
+import re
 
 import pytest
 
@@ -39,8 +40,11 @@ def test_wrong_numbers_give_parameter_error_and_no_physics(tmp_path):
     ch = pe["changes"]
     assert ch["K2"]["refit"] == pytest.approx(H.K2, rel=0.03)
     assert ch["s2"]["refit"] - ch["s2"]["model"] == pytest.approx(4e-4, abs=1.5e-4)
-    assert "K2 is" in pe["summary"] and "lower than the model's" in pe["summary"]
-    assert "mrad higher" in pe["summary"]
+    # Either change may come first ("K2 is 7.5 % lower than the model's, s2
+    # 0.39 mrad higher" or the other way round).
+    assert re.search(r"K2 (is )?[\d.]+ % lower", pe["summary"]), pe["summary"]
+    assert re.search(r"s2 (is )?[\d.]+ mrad higher", pe["summary"]), pe["summary"]
+    assert "than the model's" in pe["summary"]
     assert "K2" in d["findings"][0]["evidence"]
 
 

@@ -298,8 +298,11 @@ def build(result: ex.Result, *, response=None) -> dict:
     rot = pr.ctx.rotational
     base_r = ex.heldout_residuals(pr, result.baseline)
     out = {"baseline": {"terms": [physics_name(t) if t not in ("inertia", "offset", "linear_stiffness")
-                                  else t for t in result.baseline.terms],
-                        "parameters": {k: float(v) for k, v in result.baseline.coef.items()},
+                                  else t for t in result.baseline.terms if not _chain(t)],
+                        "parameters": {k: float(v) for k, v in result.baseline.coef.items()
+                                       if k not in _chain_coefs(pr)},
+                        "chain": [_jsonable(term_parameters(t, result.baseline, rot))
+                                  for t in result.baseline.terms if _chain(t)],
                         "nrmse": ex.nrmse(pr, result.baseline),
                         "nrmse_heldout": ex.nrmse(pr, result.baseline, base_r)},
            "findings": [], "units": _units(rot)}
@@ -326,8 +329,8 @@ def build(result: ex.Result, *, response=None) -> dict:
                        for t, why in getattr(result, "rejected", [])]
     final = result.final
     fr = ex.heldout_residuals(pr, final)
-    out["final"] = {"terms": [physics_name(t) for t in final.terms],
-                    "parameters": {k: float(v) for k, v in final.coef.items()},
+    out["final"] = {"terms": [physics_name(t) for t in final.terms if not _chain(t)],
+                    "parameters": {k: float(v) for k, v in final.coef.items() if k not in _chain_coefs(pr)},
                     "nonlinear_parameters": {k: (list(v) if isinstance(v, tuple) else
                                                  (v if isinstance(v, dict) else float(v)))
                                              for k, v in final.nl.items()},
@@ -343,6 +346,19 @@ def build(result: ex.Result, *, response=None) -> dict:
     return out
 
 
+def _chain(term: str) -> bool:
+    try:
+        return lookup(term).chain
+    except KeyError:
+        return False
+
+
+def _chain_coefs(pr) -> set:
+    """Coefficients of the measurement chain's terms: the recording's, not
+    the model's (a model file must not carry them to another recording)."""
+    return {k for cols in pr.ctx.chain_cols.values() for k in cols}
+
+
 def _jsonable(params):
     return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in params.items()}
 
@@ -351,6 +367,10 @@ def summary(d: dict, source: str) -> str:
     lines = [f"identify explain: {source}",
              f"baseline {'+'.join(d['baseline']['terms'])}: NRMSE {100 * d['baseline']['nrmse']:.2f} % "
              f"(held-out {100 * d['baseline']['nrmse_heldout']:.2f} %)"]
+    chain = d["baseline"].get("chain") or []
+    if chain:
+        lines.append("measurement chain (fitted with the baseline): " + "; ".join(
+            f"{c['channel']} AC coupling corner {c['corner_hz']:.3g} Hz" for c in chain))
     if not d["findings"]:
         lines.append("No missing physics: the recording holds nothing the baseline cannot explain "
                      "within its noise (no candidate passed the held-out rule).")

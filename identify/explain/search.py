@@ -487,6 +487,53 @@ def _shifted_pieces(pr, channel):
 COUPLING_STEP = 1e-4
 
 
+#: Largest corner [share of the lowest excitation frequency] a fitted
+#: sensor coupling may have and still be one: a coupled sensor is used
+#: a decade above its corner (5.7 degrees of phase lead there). A larger
+#: fitted corner is the coupling's column standing in for something else
+#: (on the Bouc-Wen benchmark, 4.3 Hz against a 5 Hz multisine: a history
+#: integral taking part of the hysteresis), and the term is left out.
+MAX_COUPLING_SHARE = 0.1
+#: Share of the force's power (above DC) below the lowest excitation
+#: frequency of a record that is not sine dwells.
+LOW_POWER_SHARE = 0.01
+
+
+def lowest_drive_hz(pr) -> float:
+    """Lowest excitation frequency [Hz]: the lowest sine dwell's, else
+    where the force's spectrum has LOW_POWER_SHARE of its power."""
+    f = [s.frequency_hz for kind, s in (pr.plan or []) if kind == "sine"]
+    raw = [s for kind, s in (pr.plan or []) if kind == "raw"]
+    if f and not raw:
+        return float(min(f))
+    from scipy.signal import welch
+
+    from ..conditioning import hinge_channels
+    load = hinge_channels(pr.rec)[0].get("moment")
+    if load is None:
+        return float(min(f)) if f else 0.0
+    fs = pr.rec.sample_rate_hz
+    fr, P = welch(load - load.mean(), fs, nperseg=int(min(len(load), max(256, 4 * fs))))
+    c = np.cumsum(P[1:])
+    if not c[-1] > 0:
+        return float(min(f)) if f else 0.0
+    low = float(fr[1:][np.searchsorted(c, LOW_POWER_SHARE * c[-1])])
+    return min([low] + f)
+
+
+def implausible_chain(pr, model) -> list:
+    """The model's chain terms whose fitted corner no sensor used at this
+    excitation could have (MAX_COUPLING_SHARE)."""
+    top = MAX_COUPLING_SHARE * lowest_drive_hz(pr)
+    out = []
+    for t in model.terms:
+        if t in pr.ctx.chain_cols:
+            corner = lookup(t).parameters(t, model, pr.ctx.rotational)["corner_hz"]
+            if not abs(corner) <= top:
+                out.append(t)
+    return out
+
+
 def coupling_terms(pr):
     """ac_coupling:<channel> for every channel of the recording that can
     be AC-coupled (identify.physics.coupling), its columns built."""
@@ -501,9 +548,8 @@ def coupling_terms(pr):
 
 
 def coupling_column(pr, channel):
-    """How the kept samples of the channel's state (the load for a force,
-    the acceleration for an accelerometer) change per unit corner of a
-    first-order high-pass on ``channel``: the recording is re-derived with
+    """How the channel's state (the load, for a force) changes, on every
+    sample of each piece, per unit corner of a first-order high-pass on ``channel``: the recording is re-derived with
     the channel plus a small multiple of its running integral, through
     every step the recording itself went through."""
     from dataclasses import replace
@@ -521,12 +567,10 @@ def coupling_column(pr, channel):
     moved = replace(rec, channels={**rec.channels, channel: x + eps * integral})
     pieces = _pieces(moved, pr.plan, keeps=[p.keep for p in pr.ctx.pieces])[0]
     state = COUPLED[channel]
-    new = np.concatenate([getattr(p, state)[p.keep] for p in pieces])
-    d = (new - pr.ctx.stack(state)) / eps
-    # The true load is the measured one plus wc times this; the model's
-    # load balance is y = ... so a force coupling enters with a minus sign
-    # (coefficient +wc), an accelerometer's through the inertia (+J*wc).
-    return -d if state == "load" else d
+    # The true load is the measured one plus wc times the change: the
+    # model's prediction of the measured load has it with a minus sign
+    # (coefficient +wc).
+    return [-(getattr(a, state) - getattr(b, state)) / eps for a, b in zip(pieces, pr.ctx.pieces)]
 
 
 def delay_column(pr, model, channel):
@@ -819,9 +863,21 @@ def _explain(rec, *, baseline, max_terms, workers) -> Result:
     else:
         model = baseline
     # The measurement chain's AC coupling, a nuisance of every baseline.
+    # It is the recording's, never the model's: a model in hand brings none.
     model = model.copy()
-    model.terms = model.terms + [t for t in coupling_terms(pr) if t not in model.terms]
+    chain = coupling_terms(pr)
+    model.terms = [t for t in model.terms if t not in chain] + chain
+    for cols in pr.ctx.chain_cols.values():
+        for k in cols:
+            model.coef.pop(k, None)
+            model.fixed.pop(k, None)
     model = fit(pr, model)
+    odd = implausible_chain(pr, model)
+    if odd:
+        model.terms = [t for t in model.terms if t not in odd]
+        for t in odd:
+            del pr.ctx.chain_cols[t]
+        model = fit(pr, model)
     # Weights from the baseline's in-sample misfit per unit, then refit.
     mse_u = unit_mse(pr, residual(pr, model))
     pr.w = 1.0 / np.maximum(mse_u, 1e-12 * max(mse_u.max(), 1e-300))[pr.unit]

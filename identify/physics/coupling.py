@@ -15,14 +15,18 @@ here."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from .term import Term
 
-#: Channels whose coupling is modelled, and the state their column is of:
-#: a coupled force changes the measured load, a coupled accelerometer the
-#: acceleration (and through the inertia the load balance).
-COUPLED = {"force": "load", "moment": "load", "acceleration": "qdd", "angular_acceleration": "qdd"}
+#: Channels whose coupling is modelled, and the state their column is of.
+#: Only the force: an accelerometer's coupling enters the load balance
+#: through the inertia alone (J*wc times the integrated acceleration), and
+#: that integral is the velocity, which the damping column already holds;
+#: fitted beside it, it only trades with C1 (on the Bouc-Wen benchmark it
+#: let a spurious cubic in).
+COUPLED = {"force": "load", "moment": "load"}
 
 
 def channel_of(name: str) -> str:
@@ -35,21 +39,17 @@ def coefficient(name: str) -> str:
 
 class ACCoupling(Term):
     """``ac_coupling:<channel>``, one per coupled channel the recording has.
-    Coefficient ``wc_<channel>``: the corner [rad/s] for a force channel,
-    the inertia times the corner for an acceleration channel."""
+    Coefficient ``wc_<channel>``: the corner [rad/s]."""
     name = "ac_coupling"
     searched = False
     cacheable = False
+    chain = True
 
     def columns(self, p, nl, ctx, k, name):
         raise KeyError(f"{name}: its column is built through the pipeline (explain.search.coupling_column)")
 
     def parameters(self, name: str, model: Any, rotational: bool) -> dict:
-        c = model.coef[coefficient(name)]
-        if COUPLED[channel_of(name)] == "qdd":
-            J = model.coef.get("J", 0.0)
-            c = c / J if J > 0 else float("nan")
-        return {"channel": channel_of(name), "corner_hz": c / (2 * 3.141592653589793)}
+        return {"channel": channel_of(name), "corner_hz": model.coef[coefficient(name)] / (2 * math.pi)}
 
     def simulate(self, name: str, model: Any, sim: Any) -> bool:
         # The response check drives the model with the recorded force as it

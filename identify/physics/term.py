@@ -50,6 +50,9 @@ class Term:
     searched: bool = True
     #: Its columns depend on the states (and nonlinear value) only.
     cacheable: bool = True
+    #: A property of the measurement chain carried by every baseline
+    #: (reported with it, never as physics).
+    chain: bool = False
     #: Coefficient that must come out positive for it to be this physics
     #: (dissipation, a mass, a saturating element), or None.
     positive: str | None = None
