@@ -488,12 +488,14 @@ COUPLING_STEP = 1e-4
 
 
 #: Largest corner [share of the lowest excitation frequency] a fitted
-#: sensor coupling may have and still be one: a coupled sensor is used
-#: a decade above its corner (5.7 degrees of phase lead there). A larger
-#: fitted corner is the coupling's column standing in for something else
-#: (on the Bouc-Wen benchmark, 4.3 Hz against a 5 Hz multisine: a history
-#: integral taking part of the hysteresis), and the term is left out.
-MAX_COUPLING_SHARE = 0.1
+#: sensor coupling may have and still be one: a force sensor whose
+#: coupling leads the drive by more than about a degree (2 %) is unfit for
+#: damping and hysteresis measurements (IEPE force sensors' corners are
+#: 0.001-0.05 Hz). A larger fitted corner is the column standing in for
+#: something else (on the Bouc-Wen benchmark, which has no coupling, 4.3 Hz
+#: against its 5 Hz multisine and 1.2 Hz on its sweep: a history integral
+#: taking part of the hysteresis), and the term is left out.
+MAX_COUPLING_SHARE = 0.02
 #: Share of the force's power (above DC) below the lowest excitation
 #: frequency of a record that is not sine dwells.
 LOW_POWER_SHARE = 0.01
