@@ -31,6 +31,10 @@ def multisine(multisine_run):
 def test_boucwen_multisine_gives_hysteresis_alone(multisine):
     f = multisine["findings"]
     assert [x["physics"] for x in f] == ["hysteresis"], [(x["physics"], x["heldout_gain"]) for x in f]
+    # No sensor coupling here: the coupling column's fitted corner (4.3 Hz,
+    # a history integral taking part of the hysteresis) is no sensor's at a
+    # 5 Hz drive, and the term is left out.
+    assert multisine["baseline"]["chain"] == []
     p = f[0]["parameters"]
     assert p["form"] == "bouc_wen"
     # The published alpha = 5e4 N/m, beta*gamma = 800 1/m, beta*delta = -1100 1/m.
