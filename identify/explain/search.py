@@ -550,29 +550,50 @@ def coupling_terms(pr):
 
 
 def coupling_column(pr, channel):
-    """How the channel's state (the load, for a force) changes, on every
-    sample of each piece, per unit corner of a first-order high-pass on ``channel``: the recording is re-derived with
-    the channel plus a small multiple of its running integral, through
-    every step the recording itself went through."""
+    """How the load changes, on every sample of each piece, per unit corner
+    [rad/s] of a first-order high-pass on the force ``channel``, through the
+    steps the recording went through: a sine dwell's cycles re-averaged
+    with the channel plus a small multiple of its running integral; a raw
+    stretch's load is the moment through the record's band, linear in it,
+    so there the integral itself goes through that band."""
     from dataclasses import replace
 
     from scipy.integrate import cumulative_trapezoid
 
-    from ..physics.coupling import COUPLED
+    from ..conditioning import hinge_channels
+    from ..spectral import apply
     rec = pr.rec
-    x = np.asarray(rec.channels[channel], float)
+    fs = rec.sample_rate_hz
     # From the record's start, not demeaned: a coupled sensor read from rest
     # satisfies true = measured + wc * this integral exactly, and a record
     # whose drive is not zero-mean (a ramped sine, an offset) is common.
-    integral = cumulative_trapezoid(x, dx=1.0 / rec.sample_rate_hz, initial=0.0)
-    eps = COUPLING_STEP * max(float(np.std(x)), 1e-300) / max(float(np.std(integral)), 1e-300)
-    moved = replace(rec, channels={**rec.channels, channel: x + eps * integral})
-    pieces = _pieces(moved, pr.plan, keeps=[p.keep for p in pr.ctx.pieces])[0]
-    state = COUPLED[channel]
+    x = np.asarray(rec.channels[channel], float)
+    integral = cumulative_trapezoid(x, dx=1.0 / fs, initial=0.0)
+    pieces = pr.ctx.pieces
+    out: list = [None] * len(pieces)
+    periodic = [k for k, p in enumerate(pieces) if p.periodic]
+    if periodic:
+        eps = COUPLING_STEP * max(float(np.std(x)), 1e-300) / max(float(np.std(integral)), 1e-300)
+        moved = replace(rec, channels={**rec.channels, channel: x + eps * integral})
+        again = _pieces(moved, [pr.plan[k] for k in periodic], keeps=[pieces[k].keep for k in periodic])[0]
+        for k, a in zip(periodic, again):
+            out[k] = (a.load - pieces[k].load) / eps
+    raw = [k for k, p in enumerate(pieces) if not p.periodic]
+    if raw:
+        m = hinge_channels(rec)[0]["moment"]
+        im = cumulative_trapezoid(m, dx=1.0 / fs, initial=0.0)
+        band = {}
+        for k in raw:
+            s = pr.plan[k][1]
+            sl = s.slice() if s is not None else slice(0, len(m))
+            e = pieces[k].edge_hz
+            if e not in band:
+                band[e] = apply(im, fs, lowpass_hz=e)
+            out[k] = band[e][sl]
     # The true load is the measured one plus wc times the change: the
     # model's prediction of the measured load has it with a minus sign
     # (coefficient +wc).
-    return [-(getattr(a, state) - getattr(b, state)) / eps for a, b in zip(pieces, pr.ctx.pieces)]
+    return [-c for c in out]
 
 
 def delay_column(pr, model, channel):
