@@ -285,8 +285,13 @@ def _search_breaks(pr, m, start=None):
         return profiled(tuple(z))
 
     gap = s2 - s1
+    # Stopped once the simplex is within 0.1 % of the gap and the cost
+    # within 1e-8 of itself: the break points are then resolved far below
+    # their uncertainty, and a change of the cost that small moves no
+    # held-out decision. Tighter, the search ran to its iteration limit
+    # (on a 2e5-sample random record, 2.6 s for a 1e-11 better cost).
     res = optimize.minimize(cost, [s1, s2], method="Nelder-Mead",
-                            options=dict(xatol=1e-4 * gap, fatol=1e-14, maxiter=60,
+                            options=dict(xatol=1e-3 * gap, fatol=1e-8 * cost([s1, s2]), maxiter=60,
                                          initial_simplex=[[s1, s2], [s1 + 0.02 * gap, s2],
                                                           [s1, s2 + 0.02 * gap]]))
     return tuple(float(v) for v in res.x)
