@@ -297,12 +297,15 @@ def build(result: ex.Result, *, response=None) -> dict:
     pr = result.prepared
     rot = pr.ctx.rotational
     base_r = ex.heldout_residuals(pr, result.baseline)
+    carried = _chain_coefs(pr) | ex.nuisance_coefs(pr, result.final) | ex.nuisance_coefs(pr, result.baseline)
     out = {"baseline": {"terms": [physics_name(t) if t not in ("inertia", "offset", "linear_stiffness")
-                                  else t for t in result.baseline.terms if not _chain(t)],
+                                  else t for t in result.baseline.terms if not _carried(t)],
                         "parameters": {k: float(v) for k, v in result.baseline.coef.items()
-                                       if k not in _chain_coefs(pr)},
+                                       if k not in carried},
                         "chain": [_jsonable(term_parameters(t, result.baseline, rot))
                                   for t in result.baseline.terms if _chain(t)],
+                        "form": [_jsonable(term_parameters(t, result.baseline, rot))
+                                 for t in result.baseline.terms if _nuisance(t)],
                         "nrmse": ex.nrmse(pr, result.baseline),
                         "nrmse_heldout": ex.nrmse(pr, result.baseline, base_r)},
            "findings": [], "units": _units(rot)}
@@ -329,8 +332,8 @@ def build(result: ex.Result, *, response=None) -> dict:
                        for t, why in getattr(result, "rejected", [])]
     final = result.final
     fr = ex.heldout_residuals(pr, final)
-    out["final"] = {"terms": [physics_name(t) for t in final.terms if not _chain(t)],
-                    "parameters": {k: float(v) for k, v in final.coef.items() if k not in _chain_coefs(pr)},
+    out["final"] = {"terms": [physics_name(t) for t in final.terms if not _carried(t)],
+                    "parameters": {k: float(v) for k, v in final.coef.items() if k not in carried},
                     "nonlinear_parameters": {k: (list(v) if isinstance(v, tuple) else
                                                  (v if isinstance(v, dict) else float(v)))
                                              for k, v in final.nl.items()},
@@ -353,6 +356,19 @@ def _chain(term: str) -> bool:
         return False
 
 
+def _nuisance(term: str) -> bool:
+    try:
+        return lookup(term).nuisance
+    except KeyError:
+        return False
+
+
+def _carried(term: str) -> bool:
+    """The recording's chain and the baseline's form nuisances: fitted
+    with every model, never part of one written out."""
+    return _chain(term) or _nuisance(term)
+
+
 def _chain_coefs(pr) -> set:
     """Coefficients of the measurement chain's terms: the recording's, not
     the model's (a model file must not carry them to another recording)."""
@@ -371,6 +387,11 @@ def summary(d: dict, source: str) -> str:
     if chain:
         lines.append("measurement chain (fitted with the baseline): " + "; ".join(
             f"{c['channel']} AC coupling corner {c['corner_hz']:.3g} Hz" for c in chain))
+    for f in d["baseline"].get("form") or []:
+        if f.get("term") == "stop_engagement":
+            lines.append("stops (fitted with the baseline): share of each stiffness step rounded over "
+                         + ", ".join(f"+-{k.split('_')[2][:-3]} % of the gap {v:.2f}" for k, v in f.items()
+                                     if k.startswith("rounded_over_")))
     if not d["findings"]:
         lines.append("No missing physics: the recording holds nothing the baseline cannot explain "
                      "within its noise (no candidate passed the held-out rule).")

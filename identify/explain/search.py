@@ -541,6 +541,26 @@ def implausible_chain(pr, model) -> list:
     return out
 
 
+def form_terms(model) -> list:
+    """The nuisance terms (identify.physics: ``nuisance``) whose ``needs``
+    the model has and it does not yet carry."""
+    return [t.name for t in registered() if getattr(t, "nuisance", False)
+            and t.needs in model.terms and t.name not in model.terms]
+
+
+def nuisance_coefs(pr, model) -> set:
+    """Coefficients of the model's nuisance terms."""
+    return {k for t in model.terms if lookup(t).nuisance for k in cat.columns(t, pr.ctx)}
+
+
+def _without_coefs(model, names):
+    m = model.copy()
+    for k in names:
+        m.coef.pop(k, None)
+        m.fixed.pop(k, None)
+    return m
+
+
 def coupling_terms(pr):
     """ac_coupling:<channel> for every channel of the recording that can
     be AC-coupled (identify.physics.coupling), its columns built."""
@@ -820,22 +840,33 @@ def _prefer_simple(ok):
 def _beat_decoys(pr, model, trials, cur_unit):
     """Every candidate that would pass must lower the held-out error more
     than each decoy (a generic shape naming no physics) does on the same
-    model: otherwise what it lowers is form error of the model."""
-    if not any(t.accepted for t in trials):
+    model: otherwise what it lowers is form error of the model. A candidate
+    scored at its own break points (try_term) meets decoys given the same
+    freedom: with the break points free too, a cubic takes up stops that
+    engage over a width, and so does any flexible shape."""
+    passed = [t for t in trials if t.accepted]
+    if not passed:
         return
-    best, name = -np.inf, None
-    for d in DECOYS:
-        m = model.copy()
-        m.terms.append(d)
-        m = fit(pr, m)
-        g = _trial(d, m, unit_mse(pr, heldout_residuals(pr, m)), cur_unit).gain
-        if g > best:
-            best, name = g, d
+    best: dict = {}
+    for refine in sorted({_changes_elastic(lookup(t.term)) for t in passed}):
+        b, name = -np.inf, None
+        for d in DECOYS:
+            needs = lookup(d).needs
+            if needs is not None and needs not in model.terms:
+                continue
+            m = model.copy()
+            m.terms.append(d)
+            m = fit(pr, m, refine_breaks=refine)
+            g = _trial(d, m, unit_mse(pr, heldout_residuals(pr, m)), cur_unit).gain
+            if g > b:
+                b, name = g, d
+        best[refine] = (b, name)
     _update_context(pr, model)
-    for t in trials:
-        if t.accepted and t.gain <= best:
+    for t in passed:
+        b, name = best[_changes_elastic(lookup(t.term))]
+        if t.gain <= b:
             t.reason = (f"a generic shape that names no physics ({name.split(':')[1]}) lowers the held-out "
-                        f"error as much ({100 * best:.1f} % against {100 * t.gain:.1f} %): what it "
+                        f"error as much ({100 * b:.1f} % against {100 * t.gain:.1f} %): what it "
                         "lowers is form error of the model, not this physics")
 
 
@@ -906,6 +937,12 @@ def _explain(rec, *, baseline, max_terms, workers) -> Result:
         for t in odd:
             del pr.ctx.chain_cols[t]
         model = fit(pr, model)
+    # The baseline's form nuisances (stops that engage over a width), made
+    # of what the first fit found, then fitted with it.
+    form = form_terms(model)
+    if form:
+        model.terms = model.terms + form
+        model = fit(pr, _without_coefs(model, nuisance_coefs(pr, model)))
     # Weights from the baseline's in-sample misfit per unit, then refit.
     mse_u = unit_mse(pr, residual(pr, model))
     pr.w = 1.0 / np.maximum(mse_u, 1e-12 * max(mse_u.max(), 1e-300))[pr.unit]

@@ -53,6 +53,10 @@ class Term:
     #: A property of the measurement chain carried by every baseline
     #: (reported with it, never as physics).
     chain: bool = False
+    #: A departure of the baseline's form carried by every baseline that has
+    #: the term it ``needs`` (reported with it, never as physics).
+    nuisance: bool = False
+    needs: str | None = None
     #: Coefficient that must come out positive for it to be this physics
     #: (dissipation, a mass, a saturating element), or None.
     positive: str | None = None
