@@ -32,7 +32,18 @@ def rounding(x, w):
 
 def stop_steps(ctx, s1, s2) -> tuple[float, float]:
     """Stiffness steps K1 - K2 and K3 - K2 of the current model, read off
-    its local slope (ctx.slope)."""
+    its local slope (ctx.slope); once per model state, not per piece."""
+    held = ctx.cache.get("stop_steps")
+    if held is not None and held[0] is ctx.slope and held[1] == (s1, s2):
+        return held[2]
+    out = _steps(ctx, s1, s2)
+    # The slope list itself is held (compared by identity): a new fit makes
+    # a new list, and a held one cannot be confused with a later one.
+    ctx.cache["stop_steps"] = (ctx.slope, (s1, s2), out)
+    return out
+
+
+def _steps(ctx, s1, s2):
     q = np.concatenate([p.q for p in ctx.pieces])
     ks = np.concatenate(ctx.slope)
 
