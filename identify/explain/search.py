@@ -640,6 +640,10 @@ def delay_column(pr, model, channel):
 
 
 def try_term(pr, model, term, grid, base_unit):
+    # Every candidate starts from the round's state (the break points and
+    # elastic law the stop rounding and the drift are made of), whatever
+    # ran before it: in one process or spread over several.
+    _update_context(pr, model)
     m = model.copy()
     T = lookup(term)
     if term.startswith("sensor_delay:"):
@@ -938,8 +942,11 @@ def _explain(rec, *, baseline, max_terms, workers) -> Result:
             del pr.ctx.chain_cols[t]
         model = fit(pr, model)
     # The baseline's form nuisances (stops that engage over a width), made
-    # of what the first fit found, then fitted with it.
-    form = form_terms(model)
+    # of what the first fit found, then fitted with it. Not for a model in
+    # hand (--fixed): its stops are compared as given, and free roundings
+    # at its break points would take up part of a wrong K2 or s2, which
+    # parameter_error is there to name.
+    form = [] if model.fixed else form_terms(model)
     if form:
         model.terms = model.terms + form
         model = fit(pr, _without_coefs(model, nuisance_coefs(pr, model)))
