@@ -20,12 +20,14 @@ into folds.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from ..errors import RecordingError
 from ..fin.sampling import decimate, interpolate, steps_for
-from ..physics.structural import FinTerm, fin_catalogue, fin_term
+from ..physics.structural import FinTerm, fin_catalogue
+from .fin_parameters import fin_term, parameter_error_step
 from .search import MAX_FOLDS, MAX_P, MIN_GAIN, Trial, sign_flip_p, solve_normal
 
 #: Statistical units (blocks of the record).
@@ -59,6 +61,7 @@ class FinSim:
     b_tip: np.ndarray
     node_rows: dict
     output_terms: list = field(default_factory=list)
+    hinge: Any = None                # Eq. 3 parameters (refitted by parameter_error)
 
 
 class FinContext:
@@ -125,7 +128,7 @@ class FinContext:
 
     def baseline_sim(self) -> FinSim:
         m = self.model
-        return FinSim(m.M, m.C, m.Ks, m.e, m.b_tip, dict(self.node_rows))
+        return FinSim(m.M, m.C, m.Ks, m.e, m.b_tip, dict(self.node_rows), hinge=self.hinge)
 
     def _simulate(self, sim: FinSim):
         from dataclasses import replace
@@ -137,7 +140,8 @@ class FinContext:
         # Events are not located: a split step sets the stiff constraint
         # modes ringing in the acceleration (average acceleration keeps all
         # of it), and the tangent model below is that of the uniform step.
-        return simulate(model, self.hinge, lambda t: F, self.h, self.n_steps, outputs=R, locate_events=False)
+        hinge = self.hinge if sim.hinge is None else sim.hinge
+        return simulate(model, hinge, lambda t: F, self.h, self.n_steps, outputs=R, locate_events=False)
 
     def simulate(self, sim: FinSim) -> np.ndarray:
         """Processed (samples × 2) response of ``sim``, output terms applied."""
@@ -452,8 +456,14 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
     cur: list = []
     cur_um = base_um
     steps: list = []
-    rounds = []
-    for i in range(max_terms):
+    # The model's own parameters first (explain.fin_parameters), the
+    # physics search on top of them.
+    pe, spring = parameter_error_step(fc, base_um)
+    rounds = [[pe] + ([spring] if spring is not None else [])]
+    if pe.accepted:
+        steps.append(pe)
+        cur, cur_um = list(pe.model.terms), pe.unit_mse
+    for i in range(len(rounds), len(rounds) + max_terms):
         have = {n for n, _ in cur}
         trials = [try_term(fc, cur, name, cur_um) for name in fin_catalogue() if name not in have]
         for t in trials:

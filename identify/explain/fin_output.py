@@ -9,8 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from ..physics.structural import fin_term
 from . import fin_baseline as fb
+from . import fin_parameters as fp
+from .fin_parameters import fin_term
 from .search import MAX_P, MIN_GAIN
 
 N_WINDOWS = 64
@@ -20,7 +21,10 @@ def physics_name(term: str) -> str:
     return "sensor_delay" if term.startswith("sensor_delay:") else term
 
 
-def _params(state: fb.FinModelState, name: str) -> dict:
+def _params(state: fb.FinModelState, name: str, fc=None) -> dict:
+    if name == fp.NAME and fc is not None:
+        # which parameters are off, with their jackknife errors in this model
+        return fp.changes(fc, state)
     nl = dict(state.terms).get(name)
     coef = {k: v for (n, k), v in state.coef.items() if n == name}
     return {k: (float(v) if isinstance(v, (float, np.floating)) else v)
@@ -32,10 +36,12 @@ def _units(name):
 
 
 def params_text(name, params) -> str:
+    if name == fp.NAME and "summary" in params:
+        return params["summary"]
     u = _units(name)
     out = []
     for k, v in params.items():
-        if isinstance(v, str):
+        if not isinstance(v, (int, float)):
             continue
         out.append(f"{k} = {v:.4g}{(' ' + u[k]) if k in u else ''}")
     return ", ".join(out)
@@ -170,7 +176,7 @@ def build(res: fb.FinResult) -> dict:
         name = tr.term
         item = next(x for x in final_terms if x[0] == name)
         before = [x for x in final_terms if x is not item]
-        params = _params(res.final, name)
+        params = _params(res.final, name, fc)
         k = tr.round if 0 <= tr.round < len(res.trials) else len(res.trials) - 1
         others = sorted((t for t in res.trials[k] if physics_name(t.term) != physics_name(name)),
                         key=lambda t: -t.gain)
@@ -190,7 +196,7 @@ def build(res: fb.FinResult) -> dict:
     out["rejected"] = [{"physics": physics_name(t.term), "term": t.term, "reason": why, "heldout_gain": t.gain,
                         "p_value": t.p} for t, why in res.rejected]
     final = {"terms": [physics_name(n) for n, _ in final_terms],
-             "parameters": {n: _params(res.final, n) for n, _ in final_terms},
+             "parameters": {n: _params(res.final, n, fc) for n, _ in final_terms},
              "nrmse_heldout": heldout_nrmse(fc, final_terms),
              "nrmse_first_order": _first_order_nrmse(fc, res.final)}
     resp = response_nrmse(fc, res.final) if final_terms else final["nrmse_first_order"]

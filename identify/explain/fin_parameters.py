@@ -1,0 +1,290 @@
+"""``parameter_error`` on the coupled fin: before missing physics is
+searched, does refitting the fin model's own hinge parameters (K1 K2 K3 s1
+s2 C1 Fc P of Eq. 3) explain the mismatch?
+
+Each parameter is one column: the response's sensitivity to it along the
+baseline trajectory, from the tangent-linear model (identify.fin.tangent)
+with the load e·(−∂f_h/∂θ) per step, where f_h = P + K1·a + K2·b + K3·c +
+C1·φ̇ + Fc·sign(φ̇) (identify.hinge.stiffness_basis: a, b, c):
+
+- ∂/∂K1 = a = min(φ−s1, 0), ∂/∂K2 = b = clip(φ, s1, s2)−s1, ∂/∂K3 = c =
+  max(φ−s2, 0): each acts on the branch where it holds (and K2 above s2,
+  through the gap's span);
+- ∂/∂s1 = −K1 below s1, −K2 above it; ∂/∂s2 = K2−K3 above s2, 0 below
+  (the break point's shift moves the branch's line);
+- ∂/∂C1 = φ̇; ∂/∂Fc = sign(φ̇) while slipping, 0 while stuck (a stuck
+  hinge takes up a small change of its friction limit); ∂/∂P = 1.
+
+The eight columns enter the misfit regression like a term's (one
+"parameter_error" term with eight coefficients = the parameter changes),
+are scored by the same held-out rule against the baseline, and a
+parameter is named only when its change is resolved: beyond N_SE
+delete-a-fold jackknife errors.
+
+A hinge-line spring k (``interface_stiffness``) is exactly K1, K2, K3 all
++k and P +k·s1: it lies inside the parameter span. The engine therefore
+prefers the spring (one parameter) unless the refit beats the spring alone
+by the rule itself (held-out gain ≥ MIN_GAIN against the spring with
+p ≤ MAX_P): a uniformly wrong hinge-line stiffness is reported as
+``interface_stiffness``, a K2-only (or otherwise non-uniform) error as
+``parameter_error``. Once ``parameter_error`` is in the model, the spring
+adds nothing more (its column is in the span) and the physics search
+runs on top.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from ..physics import N_SE
+from ..physics.structural import FinTerm
+from ..physics.structural import fin_term as _structural_fin_term
+from .search import MAX_P, MIN_GAIN
+
+NAME = "parameter_error"
+PARAMS = ("K1", "K2", "K3", "s1", "s2", "C1", "Fc", "P")
+UNITS = {"K1": "N·m/rad", "K2": "N·m/rad", "K3": "N·m/rad", "s1": "rad", "s2": "rad",
+         "C1": "N·m·s/rad", "Fc": "N·m", "P": "N·m"}
+
+
+def hinge_sensitivities(hinge, phi: np.ndarray, dphi: np.ndarray, kinds: np.ndarray) -> np.ndarray:
+    """(steps × 8) ∂f_h/∂θ along a trajectory, θ in PARAMS order (see the
+    module docstring); ``kinds`` from identify.fin.tangent.branches."""
+    from ..hinge import stiffness_basis
+    a, b, c = stiffness_basis(phi, hinge.s1, hinge.s2)
+    below, above = phi < hinge.s1, phi > hinge.s2
+    slip = kinds != 3
+    return np.column_stack([
+        a, b, c,
+        np.where(below, -hinge.K1, -hinge.K2),
+        np.where(above, hinge.K2 - hinge.K3, 0.0),
+        dphi,
+        np.where(slip, np.sign(dphi), 0.0),
+        np.ones_like(phi)])
+
+
+class ParameterError(FinTerm):
+    """The fin model's own Eq. 3 parameters refitted (eight columns; the
+    coefficients are the changes Δθ)."""
+    name = NAME
+    fin_units = {k: UNITS[k] for k in PARAMS}
+
+    def fin_columns(self, fc, nl, name):
+        """nl None: the first-order columns at the baseline; nl REFINED: the
+        exact change of the response from the baseline to the Gauss–Newton
+        refit (coefficient ≈ 1) and the columns at the refit."""
+        if is_refined(nl):
+            return fc._cols[(REFINED_KEY, nl)]
+        key = "parameter_error_columns"
+        if key not in fc._cols:
+            fc._cols[key] = sensitivity_columns(fc, fc.hinge, fc.phi, fc.dphi, fc.kinds)
+        return fc._cols[key]
+
+    def fin_parameters(self, coef, nl, name):
+        return {k: coef[k] for k in PARAMS}
+
+    def fin_evidence(self, params):
+        s = params.get("summary") if isinstance(params, dict) else None
+        return f"the fin model's own hinge parameters being off: {s}" if s else ""
+
+    def fin_simulate(self, coef, nl, sim, name):
+        # the refitted hinge itself in the exact re-simulation
+        base = sim.hinge
+        if base is None:
+            return False
+        delta = {k: coef[k] + base_delta(nl).get(k, 0.0) for k in PARAMS}
+        try:
+            sim.hinge = refit_hinge(base, delta)
+        except ValueError:          # s1 >= s2 or Fc < 0: no Eq. 3 hinge to simulate
+            return False
+        return True
+
+
+PARAMETER_ERROR = ParameterError()
+#: The nonlinear value of a Gauss–Newton-refined parameter_error is
+#: (REFINED, the refit's changes in PARAMS order).
+REFINED = "refined"
+REFINED_KEY = "parameter_error_refined"
+
+
+def is_refined(nl) -> bool:
+    return isinstance(nl, tuple) and len(nl) == 2 and nl[0] == REFINED
+
+
+def base_delta(nl) -> dict:
+    return dict(zip(PARAMS, nl[1])) if is_refined(nl) else {}
+#: Gauss–Newton iterations at most; stop when every step is below this
+#: share of its parameter's jackknife error.
+GN_ITERATIONS = 4
+GN_TOL_SE = 0.05
+
+
+def sensitivity_columns(fc, hinge, phi, dphi, kinds) -> dict:
+    """(samples × 2) response per unit change of each parameter, by the
+    tangent model along the trajectory (phi, dphi, kinds) of ``hinge``."""
+    from ..fin.tangent import respond
+    S = hinge_sensitivities(hinge, phi, dphi, kinds)
+    e = fc.model.e
+    d, a = respond(fc.model, hinge, fc.h, kinds, np.tile(e[:, None], (1, len(PARAMS))), -S)
+    return {k: fc.process(d[:, 0, i], a[:, 0, i]) for i, k in enumerate(PARAMS)}
+
+
+def refine(fc, delta: dict, se: dict) -> tuple:
+    """Gauss–Newton from the first-order change ``delta``: simulate the
+    refitted hinge exactly, linearise there, correct; the 8-parameter
+    change is large enough (an 8 % K2 comes out 7 % at first order) for
+    the linearisation to matter. Stores the columns of the REFINED term:
+    'exact' = simulated response change baseline -> refit, and the
+    sensitivities at the refit; returns the term's nonlinear value."""
+    from ..fin.tangent import branches
+    from .search import solve_normal
+    delta = dict(delta)
+    for _ in range(GN_ITERATIONS):
+        h = refit_hinge(fc.hinge, delta)
+        sim = fc.baseline_sim()
+        sim.hinge = h
+        res = fc._simulate(sim)
+        y = fc.process(res.y[:, 0], res.ydd[:, 0])
+        cols = sensitivity_columns(fc, h, res.phi, res.dphi, branches(h, res.phi, res.dphi))
+        X = np.column_stack([fc.flat(cols[k]) for k in PARAMS])
+        r = fc.flat(fc.y_rec - y)
+        step = solve_normal(X.T @ X, X.T @ r)
+        small = all(abs(step[i]) <= GN_TOL_SE * max(se.get(k, 0.0), 1e-300) for i, k in enumerate(PARAMS))
+        if small:
+            break
+        delta = {k: delta[k] + float(step[i]) for i, k in enumerate(PARAMS)}
+        try:
+            refit_hinge(fc.hinge, delta)
+        except ValueError:              # stepped out of Eq. 3: keep the last valid one
+            delta = {k: delta[k] - float(step[i]) for i, k in enumerate(PARAMS)}
+            break
+    # the columns at the last simulated refit (delta may have moved by a
+    # last small step: that step is what its coefficients take up)
+    h = refit_hinge(fc.hinge, delta)
+    sim = fc.baseline_sim()
+    sim.hinge = h
+    res = fc._simulate(sim)
+    y = fc.process(res.y[:, 0], res.ydd[:, 0])
+    cols = {"exact": y - fc.y_sim, **sensitivity_columns(fc, h, res.phi, res.dphi, branches(h, res.phi, res.dphi))}
+    nl = (REFINED, tuple(float(delta[k]) for k in PARAMS))
+    fc._cols[(REFINED_KEY, nl)] = cols
+    return nl
+
+
+def fin_term(name: str) -> FinTerm:
+    """identify.physics.structural.fin_term, plus ``parameter_error``."""
+    return PARAMETER_ERROR if name == NAME else _structural_fin_term(name)
+
+
+def refit_hinge(hinge, delta: dict):
+    return replace(hinge, **{k: getattr(hinge, k) + float(delta.get(k, 0.0)) for k in PARAMS})
+
+
+def fold_coefs(fc, terms) -> list[dict]:
+    """The coefficients fitted without each fold (for jackknife errors)."""
+    from .fin_baseline import design
+    from .search import solve_normal
+    X, names = design(fc, terms)
+    A, b = X.T @ X, X.T @ fc.r0
+    out = []
+    for k in range(fc.n_folds):
+        Xt = X[fc.fold == k]
+        th = solve_normal(A - Xt.T @ Xt, b - Xt.T @ fc.r0[fc.fold == k])
+        out.append({nk: float(v) for nk, v in zip(names, th)})
+    return out
+
+
+def changes(fc, state) -> dict:
+    """Which parameters are off and by how much in ``state`` (a
+    FinModelState holding parameter_error): model value, refit, jackknife
+    standard error, resolved (|Δ| > N_SE·SE), and the words."""
+    from .search import jackknife_se
+    h = fc.hinge
+    folds = fold_coefs(fc, state.terms)
+    nl = dict(state.terms).get(NAME)
+    refined = is_refined(nl)
+    given = base_delta(nl)
+    out: dict[str, Any] = {}
+    for k in PARAMS:
+        d = float(state.coef.get((NAME, k), 0.0)) + float(given.get(k, 0.0))
+        se = jackknife_se(lambda c, k=k: c[(NAME, k)], state.coef, folds)
+        v0 = float(getattr(h, k))
+        out[k] = {"model": v0, "refit": v0 + d, "change": d, "se": se,
+                  "relative": d / abs(v0) if v0 != 0 and k not in ("s1", "s2", "P") else None,
+                  "resolved": bool(abs(d) > N_SE * se)}
+    off = sorted((k for k in PARAMS if out[k]["resolved"]),
+                 key=lambda k: -abs(out[k]["change"]) / max(out[k]["se"], 1e-300))
+    res = {"off": off, "summary": words(out, off), "changes": out}
+    if refined:
+        res["exact_scale"] = float(state.coef.get((NAME, "exact"), 1.0))
+        res["refined"] = "Gauss-Newton: refit simulated exactly"
+    return res
+
+
+def words(ch: dict, off: list) -> str:
+    """"K2 is 8.0 % lower than the model's, s2 0.40 mrad higher"."""
+    parts = []
+    for i, k in enumerate(off):
+        c = ch[k]
+        way = "higher" if c["change"] > 0 else "lower"
+        is_, tail = ("is ", " than the model's") if i == 0 else ("", "")
+        if c["relative"] is not None:
+            parts.append(f"{k} {is_}{100 * abs(c['relative']):.1f} % {way}{tail}")
+        elif k in ("s1", "s2"):
+            parts.append(f"{k} {is_}{1e3 * abs(c['change']):.2f} mrad {way}{tail}")
+        else:
+            parts.append(f"{k} {is_}{abs(c['change']):.3g} N·m {way}{tail}")
+    return ", ".join(parts)
+
+
+def _physical(fc, state) -> str | None:
+    """Why the refitted hinge is no Eq. 3 hinge, or None."""
+    v = {k: c["refit"] for k, c in changes(fc, state)["changes"].items()}
+    bad = [f"{k} = {v[k]:.4g}" for k in ("K1", "K2", "K3") if not v[k] > 0]
+    bad += [f"{k} = {v[k]:.4g}" for k in ("C1", "Fc") if v[k] < 0]
+    if not v["s1"] < v["s2"]:
+        bad.append(f"s1 = {v['s1']:.4g} not below s2 = {v['s2']:.4g}")
+    return f"the refitted hinge is not physical ({', '.join(bad)})" if bad else None
+
+
+def parameter_error_step(fc, base_um):
+    """The parameter_error trial against the baseline (its reason set when
+    it is no finding), and the trial of the spring it was compared with
+    (or None)."""
+    from . import fin_baseline as fb
+    terms = [(NAME, None)]
+    st = fb.fit(fc, terms)
+    tr = fb._trial(NAME, st, fb.unit_mse(fc, fb.heldout(fc, terms)), base_um)
+    tr.round = 0
+    if not (tr.gain >= MIN_GAIN and tr.p <= MAX_P):
+        return tr, None
+    ch = changes(fc, st)
+    tr.reason = _physical(fc, st)
+    if tr.reason is None and not ch["off"]:
+        tr.reason = (f"no parameter's change is resolved (beyond {N_SE:g} jackknife standard errors): "
+                     "the parameters trade off against each other")
+    spring = None
+    if tr.reason is None:
+        spring = fb.try_term(fc, [], "interface_stiffness", base_um)
+        spring.round = 0
+        if spring.accepted:
+            over = fb._trial(NAME, st, tr.unit_mse, spring.unit_mse)
+            if not (over.gain >= MIN_GAIN and over.p <= MAX_P):
+                k = spring.model.coef.get(("interface_stiffness", "k_interface"), 0.0)
+                tr.reason = (f"the refit is one hinge-line spring ({k:+.4g} N·m/rad on φ: K1, K2, K3 alike): "
+                             f"refitting all eight parameters lowers the held-out error by only "
+                             f"{100 * over.gain:.1f} % more than interface_stiffness alone (p = {over.p:.2g})")
+    if tr.reason is not None:
+        return tr, spring
+    se = {k: c["se"] for k, c in ch["changes"].items()}
+    nl = refine(fc, {k: st.coef[(NAME, k)] for k in PARAMS}, se)
+    terms = [(NAME, nl)]
+    st = fb.fit(fc, terms)
+    ref = fb._trial(NAME, st, fb.unit_mse(fc, fb.heldout(fc, terms)), base_um)
+    ref.round = 0
+    ch = changes(fc, st)
+    ref.reason = _physical(fc, st) or (None if ch["off"] else tr.reason)
+    return ref, spring
