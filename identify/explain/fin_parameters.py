@@ -116,10 +116,10 @@ def is_refined(nl) -> bool:
 
 def base_delta(nl) -> dict:
     return dict(zip(PARAMS, nl[1])) if is_refined(nl) else {}
-#: Gauss–Newton iterations at most; stop when every step is below this
-#: share of its parameter's jackknife error.
+#: Gauss–Newton: simulations at most, and the relative fall of the
+#: in-sample misfit below which it stops.
 GN_ITERATIONS = 4
-GN_TOL_SE = 0.05
+GN_RTOL = 1e-3
 
 
 def sensitivity_columns(fc, hinge, phi, dphi, kinds) -> dict:
@@ -132,45 +132,46 @@ def sensitivity_columns(fc, hinge, phi, dphi, kinds) -> dict:
     return {k: fc.process(d[:, 0, i], a[:, 0, i]) for i, k in enumerate(PARAMS)}
 
 
-def refine(fc, delta: dict, se: dict) -> tuple:
+def refine(fc, delta: dict) -> tuple:
     """Gauss–Newton from the first-order change ``delta``: simulate the
-    refitted hinge exactly, linearise there, correct; the 8-parameter
-    change is large enough (an 8 % K2 comes out 7 % at first order) for
-    the linearisation to matter. Stores the columns of the REFINED term:
-    'exact' = simulated response change baseline -> refit, and the
+    refitted hinge exactly, linearise there, correct, while the in-sample
+    misfit falls by more than GN_RTOL (an 8 % K2 comes out 7 % at first
+    order; a shifted break point moves the switching instants, which the
+    first order holds). Stores the columns of the REFINED term: 'exact' =
+    the simulated response change from the baseline to the refit, and the
     sensitivities at the refit; returns the term's nonlinear value."""
     from ..fin.tangent import branches
     from .search import solve_normal
-    delta = dict(delta)
-    for _ in range(GN_ITERATIONS):
-        h = refit_hinge(fc.hinge, delta)
+
+    def at(d):
+        h = refit_hinge(fc.hinge, d)
         sim = fc.baseline_sim()
         sim.hinge = h
         res = fc._simulate(sim)
         y = fc.process(res.y[:, 0], res.ydd[:, 0])
-        cols = sensitivity_columns(fc, h, res.phi, res.dphi, branches(h, res.phi, res.dphi))
-        X = np.column_stack([fc.flat(cols[k]) for k in PARAMS])
         r = fc.flat(fc.y_rec - y)
+        cols = sensitivity_columns(fc, h, res.phi, res.dphi, branches(h, res.phi, res.dphi))
+        return float(r @ r), r, y, cols
+
+    delta = dict(delta)
+    best = (delta, *at(delta))
+    for _ in range(GN_ITERATIONS - 1):
+        d0, cost0, r, _, cols = best
+        X = np.column_stack([fc.flat(cols[k]) for k in PARAMS])
         step = solve_normal(X.T @ X, X.T @ r)
-        small = all(abs(step[i]) <= GN_TOL_SE * max(se.get(k, 0.0), 1e-300) for i, k in enumerate(PARAMS))
-        if small:
-            break
-        delta = {k: delta[k] + float(step[i]) for i, k in enumerate(PARAMS)}
+        d1 = {k: d0[k] + float(step[i]) for i, k in enumerate(PARAMS)}
         try:
-            refit_hinge(fc.hinge, delta)
-        except ValueError:              # stepped out of Eq. 3: keep the last valid one
-            delta = {k: delta[k] - float(step[i]) for i, k in enumerate(PARAMS)}
+            trial = (d1, *at(d1))
+        except ValueError:              # stepped out of Eq. 3 (s1 >= s2, Fc < 0)
             break
-    # the columns at the last simulated refit (delta may have moved by a
-    # last small step: that step is what its coefficients take up)
-    h = refit_hinge(fc.hinge, delta)
-    sim = fc.baseline_sim()
-    sim.hinge = h
-    res = fc._simulate(sim)
-    y = fc.process(res.y[:, 0], res.ydd[:, 0])
-    cols = {"exact": y - fc.y_sim, **sensitivity_columns(fc, h, res.phi, res.dphi, branches(h, res.phi, res.dphi))}
+        if trial[1] >= cost0:
+            break
+        best = trial
+        if trial[1] > (1.0 - GN_RTOL) * cost0:
+            break
+    delta, _, _, y, cols = best
     nl = (REFINED, tuple(float(delta[k]) for k in PARAMS))
-    fc._cols[(REFINED_KEY, nl)] = cols
+    fc._cols[(REFINED_KEY, nl)] = {"exact": y - fc.y_sim, **cols}
     return nl
 
 
@@ -183,16 +184,26 @@ def refit_hinge(hinge, delta: dict):
     return replace(hinge, **{k: getattr(hinge, k) + float(delta.get(k, 0.0)) for k in PARAMS})
 
 
-def fold_coefs(fc, terms) -> list[dict]:
-    """The coefficients fitted without each fold (for jackknife errors)."""
+def fold_coefs(fc, state) -> list[dict]:
+    """The coefficients fitted without each fold (for jackknife errors).
+    A refined parameter_error's 'exact' column is held at its full-data
+    coefficient: the errors are those of the changes at the refit (the
+    'exact' column is nearly the sensitivities' own combination there)."""
     from .fin_baseline import design
     from .search import solve_normal
-    X, names = design(fc, terms)
-    A, b = X.T @ X, X.T @ fc.r0
+    X, names = design(fc, state.terms)
+    r = fc.r0
+    if (NAME, "exact") in names:
+        j = names.index((NAME, "exact"))
+        r = r - state.coef[(NAME, "exact")] * X[:, j]
+        X = np.delete(X, j, axis=1)
+        names = names[:j] + names[j + 1:]
+    A, b = X.T @ X, X.T @ r
     out = []
     for k in range(fc.n_folds):
-        Xt = X[fc.fold == k]
-        th = solve_normal(A - Xt.T @ Xt, b - Xt.T @ fc.r0[fc.fold == k])
+        te = fc.fold == k
+        Xt = X[te]
+        th = solve_normal(A - Xt.T @ Xt, b - Xt.T @ r[te])
         out.append({nk: float(v) for nk, v in zip(names, th)})
     return out
 
@@ -203,7 +214,7 @@ def changes(fc, state) -> dict:
     standard error, resolved (|Δ| > N_SE·SE), and the words."""
     from .search import jackknife_se
     h = fc.hinge
-    folds = fold_coefs(fc, state.terms)
+    folds = fold_coefs(fc, state)
     nl = dict(state.terms).get(NAME)
     refined = is_refined(nl)
     given = base_delta(nl)
@@ -215,7 +226,15 @@ def changes(fc, state) -> dict:
         out[k] = {"model": v0, "refit": v0 + d, "change": d, "se": se,
                   "relative": d / abs(v0) if v0 != 0 and k not in ("s1", "s2", "P") else None,
                   "resolved": bool(abs(d) > N_SE * se)}
-    off = sorted((k for k in PARAMS if out[k]["resolved"]),
+    # A common shift of s1 and s2 is a rotation offset of the hinge line,
+    # which moves φ by a constant: the 5 Hz high-pass of the comparison
+    # cannot see it, so the break points are often resolved only as the
+    # gap's width s2 - s1.
+    d = out["s2"]["change"] - out["s1"]["change"]
+    se = jackknife_se(lambda c: c[(NAME, "s2")] - c[(NAME, "s1")], state.coef, folds)
+    out["gap"] = {"model": h.s2 - h.s1, "refit": h.s2 - h.s1 + d, "change": d, "se": se, "relative": None,
+                  "resolved": bool(abs(d) > N_SE * se) and not (out["s1"]["resolved"] or out["s2"]["resolved"])}
+    off = sorted((k for k in out if out[k]["resolved"]),
                  key=lambda k: -abs(out[k]["change"]) / max(out[k]["se"], 1e-300))
     res = {"off": off, "summary": words(out, off), "changes": out}
     if refined:
@@ -233,6 +252,10 @@ def words(ch: dict, off: list) -> str:
         is_, tail = ("is ", " than the model's") if i == 0 else ("", "")
         if c["relative"] is not None:
             parts.append(f"{k} {is_}{100 * abs(c['relative']):.1f} % {way}{tail}")
+        elif k == "gap":
+            parts.append(f"the gap s2 - s1 {is_}{1e3 * abs(c['change']):.2f} mrad "
+                         f"{'wider' if c['change'] > 0 else 'narrower'}{tail} (s1 {1e3 * ch['s1']['change']:+.2f}, "
+                         f"s2 {1e3 * ch['s2']['change']:+.2f} mrad; which side moved is not resolved)")
         elif k in ("s1", "s2"):
             parts.append(f"{k} {is_}{1e3 * abs(c['change']):.2f} mrad {way}{tail}")
         else:
@@ -253,7 +276,9 @@ def _physical(fc, state) -> str | None:
 def parameter_error_step(fc, base_um):
     """The parameter_error trial against the baseline (its reason set when
     it is no finding), and the trial of the spring it was compared with
-    (or None)."""
+    (or None). First order decides whether it is worth refining and
+    whether the spring, the simpler, does as well; the refined refit is
+    then scored by the rule and its changes named."""
     from . import fin_baseline as fb
     terms = [(NAME, None)]
     st = fb.fit(fc, terms)
@@ -261,30 +286,23 @@ def parameter_error_step(fc, base_um):
     tr.round = 0
     if not (tr.gain >= MIN_GAIN and tr.p <= MAX_P):
         return tr, None
-    ch = changes(fc, st)
-    tr.reason = _physical(fc, st)
-    if tr.reason is None and not ch["off"]:
-        tr.reason = (f"no parameter's change is resolved (beyond {N_SE:g} jackknife standard errors): "
-                     "the parameters trade off against each other")
-    spring = None
-    if tr.reason is None:
-        spring = fb.try_term(fc, [], "interface_stiffness", base_um)
-        spring.round = 0
-        if spring.accepted:
-            over = fb._trial(NAME, st, tr.unit_mse, spring.unit_mse)
-            if not (over.gain >= MIN_GAIN and over.p <= MAX_P):
-                k = spring.model.coef.get(("interface_stiffness", "k_interface"), 0.0)
-                tr.reason = (f"the refit is one hinge-line spring ({k:+.4g} N·m/rad on φ: K1, K2, K3 alike): "
-                             f"refitting all eight parameters lowers the held-out error by only "
-                             f"{100 * over.gain:.1f} % more than interface_stiffness alone (p = {over.p:.2g})")
-    if tr.reason is not None:
-        return tr, spring
-    se = {k: c["se"] for k, c in ch["changes"].items()}
-    nl = refine(fc, {k: st.coef[(NAME, k)] for k in PARAMS}, se)
+    spring = fb.try_term(fc, [], "interface_stiffness", base_um)
+    spring.round = 0
+    if spring.accepted:
+        over = fb._trial(NAME, st, tr.unit_mse, spring.unit_mse)
+        if not (over.gain >= MIN_GAIN and over.p <= MAX_P):
+            k = spring.model.coef.get(("interface_stiffness", "k_interface"), 0.0)
+            tr.reason = (f"the refit is one hinge-line spring ({k:+.4g} N·m/rad on φ: K1, K2, K3 alike): "
+                         f"refitting all eight parameters lowers the held-out error by only "
+                         f"{100 * over.gain:.1f} % more than interface_stiffness alone (p = {over.p:.2g})")
+            return tr, spring
+    nl = refine(fc, {k: st.coef[(NAME, k)] for k in PARAMS})
     terms = [(NAME, nl)]
     st = fb.fit(fc, terms)
     ref = fb._trial(NAME, st, fb.unit_mse(fc, fb.heldout(fc, terms)), base_um)
     ref.round = 0
-    ch = changes(fc, st)
-    ref.reason = _physical(fc, st) or (None if ch["off"] else tr.reason)
+    ref.reason = _physical(fc, st)
+    if ref.reason is None and not changes(fc, st)["off"]:
+        ref.reason = (f"no parameter's change is resolved (beyond {N_SE:g} jackknife standard errors): "
+                      "the parameters trade off against each other")
     return ref, spring
