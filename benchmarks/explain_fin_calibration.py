@@ -24,10 +24,12 @@ mode). Each draws, from its own seeded generator:
               K1 K2 K3 C1 Fc P x (1 + 0.5 % N(0,1)), s1 s2 + 0.05 mrad
               N(0,1) (identify fit's standard errors are 0.05-0.6 % of
               the values: benchmarks/fit_coverage.py);
-    steps     the true fin stepped at twice the model's step rate (nearer
-              the continuous structure: the model's own discretisation
-              error, 3.5 % of the acceleration mostly above 2 kHz at 4
-              steps per sample, is then in the misfit);
+    steps     a continuous true fin: its linear structure pre-warped
+              (identify.explain.fin_stepping.prewarped: modes stepped at
+              their continuous frequencies) and stepped 4x finer than the
+              model, so the hinge's switching is resolved 4x finer too (the
+              model's own time-step error is then in the misfit; the
+              truncated-mode case's true fin is not pre-warped);
     chain     sensor filters the model does not have: an IEPE
               accelerometer's first-order high-pass at U(0.3, 2) Hz, a
               charge amplifier's at U(0.05, 0.5) Hz on the force, and a
@@ -69,7 +71,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
 from collections import Counter  # noqa: E402
-from dataclasses import replace  # noqa: E402
+from dataclasses import dataclass, fields, replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -84,7 +86,9 @@ from make_fin_recordings import CASES, spec  # noqa: E402
 
 from identify.explain.fin_baseline import explain_fin  # noqa: E402
 from identify.explain.fin_output import build  # noqa: E402
+from identify.explain.fin_stepping import prewarped  # noqa: E402
 from identify.fin.concealed import Drive, fin_recording  # noqa: E402
+from identify.fin.finfile import FinSpec  # noqa: E402
 from identify.fin.sampling import steps_for  # noqa: E402
 
 RATES = (5120.0, 10000.0, 10240.0, 20480.0)
@@ -119,11 +123,22 @@ def draw(s):
     c["zeta_factor"] = float(np.exp(rng.uniform(np.log(0.8), np.log(1.25)))) if dep["zeta"] else 1.0
     c["hinge_rel"] = rng.standard_normal(6).tolist() if dep["hinge"] else None
     c["hinge_s"] = rng.standard_normal(2).tolist() if dep["hinge"] else None
-    c["steps_factor"] = 2 if dep["steps"] else 1
+    c["steps_factor"] = 4 if dep["steps"] else 1
     c["chain"] = ({"iepe_hz": float(rng.uniform(0.3, 2.0)), "charge_hz": float(rng.uniform(0.05, 0.5)),
                    "laser_hz": float(rng.uniform(20e3, 50e3))} if dep["chain"] else None)
     c["sign"] = float(rng.choice([-1.0, 1.0]))
     return c
+
+
+@dataclass
+class PrewarpedSpec(FinSpec):
+    """A FIN_MODEL whose structure is pre-warped for its Newmark step: its
+    linear modes stepped at their continuous frequencies (a continuous
+    fin, as far as its linear structure goes)."""
+    step_h: float = 0.0
+
+    def build(self):
+        return prewarped(FinSpec.build(self), self.hinge.K2, self.step_h)
 
 
 def true_spec(model_spec, c):
@@ -132,7 +147,11 @@ def true_spec(model_spec, c):
         rel = dict(zip(("K1", "K2", "K3", "C1", "Fc", "P"), c["hinge_rel"]))
         h = h.replace(**{k: getattr(h, k) * (1 + 0.005 * v) for k, v in rel.items()},
                       s1=h.s1 + 5e-5 * c["hinge_s"][0], s2=h.s2 + 5e-5 * c["hinge_s"][1])
-    return replace(model_spec, hinge=h, zeta=model_spec.zeta * c["zeta_factor"])
+    ts = replace(model_spec, hinge=h, zeta=model_spec.zeta * c["zeta_factor"])
+    if c["steps_factor"] > 1:
+        h_true = 1.0 / (c["steps_factor"] * steps_for(c["fs"]) * c["fs"])
+        ts = PrewarpedSpec(**{f.name: getattr(ts, f.name) for f in fields(FinSpec)}, step_h=h_true)
+    return ts
 
 
 def _highpass(x, fs, fc):

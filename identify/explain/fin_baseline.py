@@ -27,7 +27,7 @@ import numpy as np
 from ..errors import RecordingError
 from ..fin.sampling import decimate, interpolate, steps_for
 from ..physics.structural import FinTerm, fin_catalogue
-from .fin_parameters import fin_term, parameter_error_step
+from .fin_parameters import fin_term, own_mode, parameter_error_step
 from .search import MAX_FOLDS, MAX_P, MIN_GAIN, Trial, sign_flip_p, solve_normal
 
 #: Statistical units (blocks of the record).
@@ -110,6 +110,10 @@ class FinContext:
         edge = max(int(EDGE_SHARE * self.n), 20)
         self.keep = np.zeros(self.n, bool)
         self.keep[edge:self.n - edge] = True
+        # the baseline's own time-step error, fitted out (explain.fin_stepping)
+        from .fin_stepping import correction
+        self.step_correction = correction(self, self.keep)
+        self.y_sim = self.y_sim + self.step_correction
         r0 = (self.y_rec - self.y_sim)[self.keep]
         self.scale = 1.0 / np.maximum(np.sqrt(np.mean(r0 ** 2, axis=0)), 1e-300)
         nk = int(self.keep.sum())
@@ -146,7 +150,7 @@ class FinContext:
     def simulate(self, sim: FinSim) -> np.ndarray:
         """Processed (samples × 2) response of ``sim``, output terms applied."""
         res = self._simulate(sim)
-        y = self.process(res.y[:, 0], res.ydd[:, 0])
+        y = self.process(res.y[:, 0], res.ydd[:, 0]) + self.step_correction
         for name, coef, nl in sim.output_terms:
             if name == "unmodelled_mode":
                 y = y + coef["residue"] * self.mode_column(*nl)
@@ -420,7 +424,7 @@ def try_term(fc, current: list, name: str, cur_um) -> Trial:
     st = fit(fc, terms)
     tr = _trial(name, st, unit_mse(fc, heldout(fc, terms)), cur_um)
     tr.at_edge = at_edge
-    tr.reason = _validity(term, st, name)
+    tr.reason = _validity(term, st, name) or own_mode(fc, name, nl)
     return tr
 
 

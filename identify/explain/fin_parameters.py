@@ -45,9 +45,15 @@ from ..physics.structural import fin_term as _structural_fin_term
 from .search import MAX_P, MIN_GAIN
 
 NAME = "parameter_error"
+#: The hinge's Eq. 3 parameters (columns from the tangent model) ...
 PARAMS = ("K1", "K2", "K3", "s1", "s2", "C1", "Fc", "P")
+#: ... and the structure's damping ratio (the FIN_MODEL's zeta; its
+#: coefficient is the relative change, its column a finite difference of
+#: the simulation with C scaled by 1 + ZETA_STEP).
+ALL = PARAMS + ("zeta",)
+ZETA_STEP = 0.05
 UNITS = {"K1": "N·m/rad", "K2": "N·m/rad", "K3": "N·m/rad", "s1": "rad", "s2": "rad",
-         "C1": "N·m·s/rad", "Fc": "N·m", "P": "N·m"}
+         "C1": "N·m·s/rad", "Fc": "N·m", "P": "N·m", "zeta": "relative"}
 
 
 def hinge_sensitivities(hinge, phi: np.ndarray, dphi: np.ndarray, kinds: np.ndarray) -> np.ndarray:
@@ -70,7 +76,7 @@ class ParameterError(FinTerm):
     """The fin model's own Eq. 3 parameters refitted (eight columns; the
     coefficients are the changes Δθ)."""
     name = NAME
-    fin_units = {k: UNITS[k] for k in PARAMS}
+    fin_units = {k: UNITS[k] for k in ALL}
 
     def fin_columns(self, fc, nl, name):
         """nl None: the first-order columns at the baseline; nl REFINED: the
@@ -80,11 +86,13 @@ class ParameterError(FinTerm):
             return fc._cols[(REFINED_KEY, nl)]
         key = "parameter_error_columns"
         if key not in fc._cols:
-            fc._cols[key] = sensitivity_columns(fc, fc.hinge, fc.phi, fc.dphi, fc.kinds)
+            cols = sensitivity_columns(fc, fc.hinge, fc.phi, fc.dphi, fc.kinds)
+            cols["zeta"] = zeta_column(fc, fc.hinge, 0.0, fc.y_sim)
+            fc._cols[key] = cols
         return fc._cols[key]
 
     def fin_parameters(self, coef, nl, name):
-        return {k: coef[k] for k in PARAMS}
+        return {k: coef[k] for k in ALL}
 
     def fin_evidence(self, params):
         s = params.get("summary") if isinstance(params, dict) else None
@@ -95,7 +103,10 @@ class ParameterError(FinTerm):
         base = sim.hinge
         if base is None:
             return False
-        delta = {k: coef[k] + base_delta(nl).get(k, 0.0) for k in PARAMS}
+        delta = {k: coef[k] + base_delta(nl).get(k, 0.0) for k in ALL}
+        if not 1.0 + delta["zeta"] > 0:
+            return False
+        sim.C = sim.C * (1.0 + delta["zeta"])
         try:
             sim.hinge = refit_hinge(base, delta)
         except ValueError:          # s1 >= s2 or Fc < 0: no Eq. 3 hinge to simulate
@@ -115,7 +126,16 @@ def is_refined(nl) -> bool:
 
 
 def base_delta(nl) -> dict:
-    return dict(zip(PARAMS, nl[1])) if is_refined(nl) else {}
+    return dict(zip(ALL, nl[1])) if is_refined(nl) else {}
+
+
+def zeta_column(fc, hinge, dzeta, y) -> np.ndarray:
+    """Response per unit relative change of the structure's damping, at
+    hinge ``hinge`` and relative change ``dzeta`` (response ``y`` there)."""
+    sim = fc.baseline_sim()
+    sim.hinge = hinge
+    sim.C = sim.C * (1.0 + dzeta + ZETA_STEP)
+    return (fc.simulate(sim) - y) / ZETA_STEP
 #: Gauss–Newton: simulations at most, and the relative fall of the
 #: in-sample misfit below which it stops.
 GN_ITERATIONS = 4
@@ -147,19 +167,23 @@ def refine(fc, delta: dict) -> tuple:
         h = refit_hinge(fc.hinge, d)
         sim = fc.baseline_sim()
         sim.hinge = h
+        sim.C = sim.C * (1.0 + d["zeta"])
         res = fc._simulate(sim)
-        y = fc.process(res.y[:, 0], res.ydd[:, 0])
+        y = fc.process(res.y[:, 0], res.ydd[:, 0]) + fc.step_correction
         r = fc.flat(fc.y_rec - y)
         cols = sensitivity_columns(fc, h, res.phi, res.dphi, branches(h, res.phi, res.dphi))
+        cols["zeta"] = zeta_column(fc, h, d["zeta"], y)
         return float(r @ r), r, y, cols
 
     delta = dict(delta)
     best = (delta, *at(delta))
     for _ in range(GN_ITERATIONS - 1):
         d0, cost0, r, _, cols = best
-        X = np.column_stack([fc.flat(cols[k]) for k in PARAMS])
+        X = np.column_stack([fc.flat(cols[k]) for k in ALL])
         step = solve_normal(X.T @ X, X.T @ r)
-        d1 = {k: d0[k] + float(step[i]) for i, k in enumerate(PARAMS)}
+        d1 = {k: d0[k] + float(step[i]) for i, k in enumerate(ALL)}
+        if not 1.0 + d1["zeta"] > 0:
+            break
         try:
             trial = (d1, *at(d1))
         except ValueError:              # stepped out of Eq. 3 (s1 >= s2, Fc < 0)
@@ -170,9 +194,36 @@ def refine(fc, delta: dict) -> tuple:
         if trial[1] > (1.0 - GN_RTOL) * cost0:
             break
     delta, _, _, y, cols = best
-    nl = (REFINED, tuple(float(delta[k]) for k in PARAMS))
+    nl = (REFINED, tuple(float(delta[k]) for k in ALL))
     fc._cols[(REFINED_KEY, nl)] = {"exact": y - fc.y_sim, **cols}
     return nl
+
+
+#: A truncated mode found within this share of one of the model's own
+#: modes (hinge line at K2, as stepped and as continuous) is that mode.
+MODE_COINCIDE = 0.02
+
+
+def own_mode(fc, name, nl) -> str | None:
+    """Why an ``unmodelled_mode`` at the model's own mode is no missing
+    mode (None otherwise): a mode on top of a modelled one, with its own
+    residue and damping, changes that resonance's height and width - it
+    absorbs a wrong damping ratio or frequency of the model's mode."""
+    if name != "unmodelled_mode" or nl is None:
+        return None
+    f = float(nl[0])
+    if "own_modes" not in fc._cols:
+        fm = fc.model.frequencies_hz(fc.hinge.K2)
+        fm = fm[fm > 0]
+        fd = np.arctan(np.pi * fm * fc.h) / (np.pi * fc.h)      # as Newmark steps them
+        fc._cols["own_modes"] = np.concatenate([fm, fd])
+    fm = fc._cols["own_modes"]
+    k = int(np.argmin(np.abs(fm - f) / fm))
+    if abs(fm[k] - f) / fm[k] < MODE_COINCIDE:
+        return (f"a mode at {f:.4g} Hz is the model's own mode at {fm[k]:.4g} Hz (within "
+                f"{100 * MODE_COINCIDE:g} %): the misfit there reads as that mode's damping or frequency "
+                "being off, not as a missing mode")
+    return None
 
 
 def fin_term(name: str) -> FinTerm:
@@ -219,9 +270,14 @@ def changes(fc, state) -> dict:
     refined = is_refined(nl)
     given = base_delta(nl)
     out: dict[str, Any] = {}
-    for k in PARAMS:
+    for k in ALL:
         d = float(state.coef.get((NAME, k), 0.0)) + float(given.get(k, 0.0))
         se = jackknife_se(lambda c, k=k: c[(NAME, k)], state.coef, folds)
+        if k == "zeta":                 # coefficient = relative change
+            v0 = float(fc.model.zeta)
+            out[k] = {"model": v0, "refit": v0 * (1 + d), "change": v0 * d, "se": v0 * se, "relative": d,
+                      "resolved": bool(abs(d) > N_SE * se)}
+            continue
         v0 = float(getattr(h, k))
         out[k] = {"model": v0, "refit": v0 + d, "change": d, "se": se,
                   "relative": d / abs(v0) if v0 != 0 and k not in ("s1", "s2", "P") else None,
@@ -266,7 +322,7 @@ def words(ch: dict, off: list) -> str:
 def _physical(fc, state) -> str | None:
     """Why the refitted hinge is no Eq. 3 hinge, or None."""
     v = {k: c["refit"] for k, c in changes(fc, state)["changes"].items()}
-    bad = [f"{k} = {v[k]:.4g}" for k in ("K1", "K2", "K3") if not v[k] > 0]
+    bad = [f"{k} = {v[k]:.4g}" for k in ("K1", "K2", "K3", "zeta") if not v[k] > 0]
     bad += [f"{k} = {v[k]:.4g}" for k in ("C1", "Fc") if v[k] < 0]
     if not v["s1"] < v["s2"]:
         bad.append(f"s1 = {v['s1']:.4g} not below s2 = {v['s2']:.4g}")
@@ -296,7 +352,7 @@ def parameter_error_step(fc, base_um):
                          f"refitting all eight parameters lowers the held-out error by only "
                          f"{100 * over.gain:.1f} % more than interface_stiffness alone (p = {over.p:.2g})")
             return tr, spring
-    nl = refine(fc, {k: st.coef[(NAME, k)] for k in PARAMS})
+    nl = refine(fc, {k: st.coef[(NAME, k)] for k in ALL})
     terms = [(NAME, nl)]
     st = fb.fit(fc, terms)
     ref = fb._trial(NAME, st, fb.unit_mse(fc, fb.heldout(fc, terms)), base_um)
