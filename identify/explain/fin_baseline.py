@@ -27,7 +27,7 @@ import numpy as np
 from ..errors import RecordingError
 from ..fin.sampling import decimate, interpolate, steps_for
 from ..physics.structural import FinTerm, fin_catalogue
-from .fin_parameters import fin_term, own_mode, parameter_error_step
+from .fin_parameters import fin_term, own_mode, parameter_error_step, refit_with, spanned
 from .search import MAX_FOLDS, MAX_P, MIN_GAIN, Trial, sign_flip_p, solve_normal
 
 #: Statistical units (blocks of the record).
@@ -468,7 +468,7 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
         steps.append(pe)
         cur, cur_um = list(pe.model.terms), pe.unit_mse
     for i in range(len(rounds), len(rounds) + max_terms):
-        have = {n for n, _ in cur}
+        have = {n for n, _ in cur} | spanned(cur)
         trials = [try_term(fc, cur, name, cur_um) for name in fin_catalogue() if name not in have]
         for t in trials:
             t.round = i
@@ -480,6 +480,7 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
         steps.append(best)
         cur = list(best.model.terms)
         cur_um = best.unit_mse
+    cur = refit_with(fc, cur)        # parameter_error refined jointly with the physics on top
     final, kept, dropped = _eliminate(fc, cur, steps)
     taken = {t.term for t in kept} | {t.term for t, _ in dropped}
     refused: dict = {}

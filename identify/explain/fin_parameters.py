@@ -152,16 +152,29 @@ def sensitivity_columns(fc, hinge, phi, dphi, kinds) -> dict:
     return {k: fc.process(d[:, 0, i], a[:, 0, i]) for i, k in enumerate(PARAMS)}
 
 
-def refine(fc, delta: dict) -> tuple:
+def refine(fc, delta: dict, others: list | None = None) -> tuple:
     """Gauss–Newton from the first-order change ``delta``: simulate the
     refitted hinge exactly, linearise there, correct, while the in-sample
     misfit falls by more than GN_RTOL (an 8 % K2 comes out 7 % at first
     order; a shifted break point moves the switching instants, which the
     first order holds). Stores the columns of the REFINED term: 'exact' =
     the simulated response change from the baseline to the refit, and the
-    sensitivities at the refit; returns the term's nonlinear value."""
+    sensitivities at the refit; returns the term's nonlinear value.
+    ``others``: terms fitted jointly (their columns held as they are), so
+    a physics term found on top does not leave the refit where the
+    parameters alone had put it."""
     from ..fin.tangent import branches
+    from .fin_baseline import design
     from .search import solve_normal
+    Xo = design(fc, others)[0] if others else np.empty((len(fc.r0), 0))
+    Ao = Xo.T @ Xo
+
+    def cost_of(r):
+        if not Xo.shape[1]:
+            return float(r @ r)
+        th = solve_normal(Ao, Xo.T @ r)
+        e = r - Xo @ th
+        return float(e @ e)
 
     def at(d):
         h = refit_hinge(fc.hinge, d)
@@ -173,14 +186,14 @@ def refine(fc, delta: dict) -> tuple:
         r = fc.flat(fc.y_rec - y)
         cols = sensitivity_columns(fc, h, res.phi, res.dphi, branches(h, res.phi, res.dphi))
         cols["zeta"] = zeta_column(fc, h, d["zeta"], y)
-        return float(r @ r), r, y, cols
+        return cost_of(r), r, y, cols
 
     delta = dict(delta)
     best = (delta, *at(delta))
     for _ in range(GN_ITERATIONS - 1):
         d0, cost0, r, _, cols = best
-        X = np.column_stack([fc.flat(cols[k]) for k in ALL])
-        step = solve_normal(X.T @ X, X.T @ r)
+        X = np.column_stack([fc.flat(cols[k]) for k in ALL] + [Xo])
+        step = solve_normal(X.T @ X, X.T @ r)[:len(ALL)]
         d1 = {k: d0[k] + float(step[i]) for i, k in enumerate(ALL)}
         if not 1.0 + d1["zeta"] > 0:
             break
@@ -224,6 +237,27 @@ def own_mode(fc, name, nl) -> str | None:
                 f"{100 * MODE_COINCIDE:g} %): the misfit there reads as that mode's damping or frequency "
                 "being off, not as a missing mode")
     return None
+
+
+#: Terms whose columns lie in the parameter span: not candidates once
+#: parameter_error is in the model (on top of a refit linearised elsewhere
+#: they would only take up its linearisation's remainder).
+SPANNED = ("interface_stiffness",)
+
+
+def spanned(terms: list) -> set:
+    return set(SPANNED) if any(n == NAME for n, _ in terms) else set()
+
+
+def refit_with(fc, terms: list) -> list:
+    """``terms`` with a parameter_error among other terms refined jointly
+    with them (refine's ``others``); unchanged otherwise."""
+    pe = [t for t in terms if t[0] == NAME]
+    others = [t for t in terms if t[0] != NAME]
+    if not pe or not others or not is_refined(pe[0][1]):
+        return terms
+    nl = refine(fc, base_delta(pe[0][1]), others)
+    return [(NAME, nl) if t[0] == NAME else t for t in terms]
 
 
 def fin_term(name: str) -> FinTerm:
