@@ -46,9 +46,11 @@ mode). Each draws, from its own seeded generator:
               truncated_mode (the true fin has 4 more modes of B than the
               1 + 2 model; its size is what the structure gives).
 
-Reported: false discoveries on nulls (any finding, parameter_error
-included: the hinge departure is within the fit's uncertainty, so naming
-it is false), by departure; detection (any finding) and attribution (the
+Reported: false discoveries on nulls - a physics finding, or a
+parameter_error claim the recording's departures do not bear out (right:
+the parameter was departed, same sign, within half the departure plus
+0.5 % / 0.05 mrad / 0.5 % of |P|; a zeta departure named as zeta is a
+true statement, not a false discovery) - by departure; detection (any finding) and attribution (the
 first finding is the concealed entry; truncated_mode -> unmodelled_mode)
 and "alone" on effect recordings whose size is in 1-4 %; per-recording rows
 in CSV.
@@ -215,6 +217,36 @@ def recording(s, c):
     return apply_chain(rec, c), model_spec, amount, size
 
 
+def truth_changes(c, model_spec) -> dict:
+    """The recording's actual departures of the model's parameters: zeta
+    and K1 K2 K3 C1 Fc relative, P, s1, s2, gap absolute."""
+    h = model_spec.hinge
+    out = {"zeta": c["zeta_factor"] - 1.0}
+    if c["hinge_rel"] is not None:
+        for k, v in zip(("K1", "K2", "K3", "C1", "Fc", "P"), c["hinge_rel"]):
+            out[k] = 0.005 * v * (abs(h.P) if k == "P" else 1.0)
+        out["s1"], out["s2"] = 5e-5 * c["hinge_s"][0], 5e-5 * c["hinge_s"][1]
+        out["gap"] = out["s2"] - out["s1"]
+    return out
+
+
+def claims(params, c, model_spec) -> str:
+    """Each named parameter: claimed change, and 'right' when the
+    recording's parameter was departed that way (sign, and within half the
+    departure plus 0.5 % / 0.05 mrad / 0.5 % of |P|), else 'wrong'."""
+    truth = truth_changes(c, model_spec)
+    P0 = abs(model_spec.hinge.P)
+    out = []
+    for k in params["off"]:
+        ch = params["changes"][k]
+        claimed = ch["relative"] if ch["relative"] is not None else ch["change"]
+        tol = {"s1": 5e-5, "s2": 5e-5, "gap": 5e-5, "P": 0.005 * P0}.get(k, 0.005)
+        t = truth.get(k, 0.0)
+        ok = t != 0.0 and np.sign(t) == np.sign(claimed) and abs(claimed - t) <= 0.5 * abs(t) + tol
+        out.append(f"{k}:{claimed:.3g}:{'right' if ok else 'wrong'}")
+    return ";".join(out)
+
+
 def run_one(s):
     row = {"i": s["i"], "kind": s["kind"], "seed": s["seed"]}
     try:
@@ -236,6 +268,7 @@ def run_one(s):
         row["p_values"] = ";".join(f"{x['p_value']:.2g}" for x in f)
         pe = next((x for x in f if x["physics"] == "parameter_error"), None)
         row["parameter_error"] = pe["parameters"]["summary"] if pe else ""
+        row["pe_claims"] = claims(pe["parameters"], c, model_spec) if pe else ""
         row["rejected"] = ";".join(r["physics"] for r in d["rejected"])
         row["baseline_nrmse_disp"] = d["baseline"]["nrmse"]["displacement"]
         row["baseline_nrmse_acc"] = d["baseline"]["nrmse"]["acceleration"]
@@ -252,26 +285,45 @@ def _num(v):
 
 
 def summarize(rows, out=print):
-    rows = [{k: (_num(v) if k not in ("findings", "first", "kind", "departures", "parameter_error",
+    rows = [{k: (_num(v) if k not in ("findings", "first", "kind", "departures", "parameter_error", "pe_claims",
                                        "rejected", "gains", "p_values") else (v or "")) for k, v in r.items()}
             for r in rows]
     nulls = [r for r in rows if r["kind"] == "null"]
     effs = [r for r in rows if r["kind"] != "null"]
+    for r in rows:
+        cl = str(r.get("pe_claims") or "")
+        r["wrong_claims"] = [x.split(":")[0] for x in cl.split(";") if x.endswith(":wrong")]
+        r["physics_found"] = [x for x in r["findings"].split(";") if x and x != "parameter_error"]
+        r["false"] = bool(r["physics_found"] or r["wrong_claims"])
     out("")
     out("== explain --baseline FIN.toml: calibration ==")
-    fd = [r for r in nulls if r["first"]]
-    out(f"false discoveries on nulls: {rate(len(fd), len(nulls))}   (target <= 5 %)")
+    fd = [r for r in nulls if r["false"]]
+    out(f"false discoveries on nulls: {rate(len(fd), len(nulls))}   (target <= 5 %; a physics finding, "
+        "or a parameter_error naming a parameter the recording did not depart that way)")
+    ph = [r for r in nulls if r["physics_found"]]
+    out(f"  nulls with a physics finding: {rate(len(ph), len(nulls))}")
+    wc = [r for r in nulls if r["wrong_claims"]]
+    out(f"  nulls with a wrong parameter claim: {rate(len(wc), len(nulls))}"
+        + (" (" + ", ".join(f"{k} x{v}" for k, v in Counter(k for r in wc for k in r["wrong_claims"]).most_common())
+           + ")" if wc else ""))
+    rc = [r for r in nulls if r.get("pe_claims") and not r["wrong_claims"]]
+    out(f"  nulls with parameter_error whose every claim is a real departure: {len(rc)} "
+        f"({', '.join(str(r['pe_claims']) for r in rc)})")
     if fd:
         out("  found on nulls: " + ", ".join(f"{k} x{v}" for k, v in
                                               Counter(r["findings"] for r in fd).most_common()))
         for r in fd:
-            out(f"    #{int(r['i'])}: {r['findings']} gain {r['gains']} p {r['p_values']} "
+            out(f"    #{int(r['i'])}: {r['findings']} {r.get('pe_claims') or ''} gain {r['gains']} p {r['p_values']} "
                 f"[{r['departures']}; fs {r['fs']:g}, {r['level_n']:.0f} N, noise {100 * r['noise']:.2f} %]"
                 + (f" ({r['parameter_error']})" if r.get("parameter_error") else ""))
     out("  by departure (nulls with it: false discoveries):")
     for dpt in DEPARTURES + ("none",):
         sub = [r for r in nulls if (dpt in r["departures"].split("+"))]
-        out(f"    {dpt:6s} {rate(sum(bool(r['first']) for r in sub), len(sub))}")
+        out(f"    {dpt:6s} {rate(sum(r['false'] for r in sub), len(sub))}")
+    for dpt in DEPARTURES:
+        sub = [r for r in nulls if r["departures"] == dpt]
+        if sub:
+            out(f"    {dpt} alone: {rate(sum(r['false'] for r in sub), len(sub))}")
     inb = [r for r in effs if SIZE[0] <= r["size"] <= SIZE[1]]
     out(f"effect recordings: {len(effs)}, of them {len(inb)} with size in {100 * SIZE[0]:g}-{100 * SIZE[1]:g} % "
         f"(sizes {100 * min((r['size'] for r in effs), default=0):.2f}-"

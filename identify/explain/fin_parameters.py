@@ -176,7 +176,7 @@ def refine(fc, delta: dict, others: list | None = None) -> tuple:
         e = r - Xo @ th
         return float(e @ e)
 
-    def at(d):
+    def at(d) -> tuple[float, np.ndarray, np.ndarray, dict]:
         h = refit_hinge(fc.hinge, d)
         sim = fc.baseline_sim()
         sim.hinge = h
@@ -189,7 +189,7 @@ def refine(fc, delta: dict, others: list | None = None) -> tuple:
         return cost_of(r), r, y, cols
 
     delta = dict(delta)
-    best = (delta, *at(delta))
+    best = (delta,) + at(delta)
     for _ in range(GN_ITERATIONS - 1):
         d0, cost0, r, _, cols = best
         X = np.column_stack([fc.flat(cols[k]) for k in ALL] + [Xo])
@@ -198,7 +198,7 @@ def refine(fc, delta: dict, others: list | None = None) -> tuple:
         if not 1.0 + d1["zeta"] > 0:
             break
         try:
-            trial = (d1, *at(d1))
+            trial = (d1,) + at(d1)
         except ValueError:              # stepped out of Eq. 3 (s1 >= s2, Fc < 0)
             break
         if trial[1] >= cost0:
@@ -296,7 +296,9 @@ def fold_coefs(fc, state) -> list[dict]:
 def changes(fc, state) -> dict:
     """Which parameters are off and by how much in ``state`` (a
     FinModelState holding parameter_error): model value, refit, jackknife
-    standard error, resolved (|Δ| > N_SE·SE), and the words."""
+    standard error, resolved (|Δ| > N_SE·SE), the held-out-unit gain of
+    correcting it alone, and the words. Named (``off``): resolved and
+    worth the rule's gain alone."""
     from .search import jackknife_se
     h = fc.hinge
     folds = fold_coefs(fc, state)
@@ -324,9 +326,24 @@ def changes(fc, state) -> dict:
     se = jackknife_se(lambda c: c[(NAME, "s2")] - c[(NAME, "s1")], state.coef, folds)
     out["gap"] = {"model": h.s2 - h.s1, "refit": h.s2 - h.s1 + d, "change": d, "se": se, "relative": None,
                   "resolved": bool(abs(d) > N_SE * se) and not (out["s1"]["resolved"] or out["s2"]["resolved"])}
-    off = sorted((k for k in out if out[k]["resolved"]),
-                 key=lambda k: -abs(out[k]["change"]) / max(out[k]["se"], 1e-300))
-    res = {"off": off, "summary": words(out, off), "changes": out}
+    # ... and, as the single-DOF engine asks (explain.search), correcting
+    # it alone (the others as given) must lower the held-out-unit error by
+    # the rule's gain: a resolved change that only compensates others'
+    # (or a form error of the model) is not named. First order, from the
+    # baseline's columns.
+    from . import fin_baseline as fb
+    base_cols = fb.columns(fc, NAME, None)
+    um0 = fb.unit_mse(fc, fc.r0)
+    for k, c in out.items():
+        keys = ("s1", "s2") if k == "gap" else (k,)
+        r = fc.r0.copy()
+        for kk in keys:
+            dk = out[kk]["change"] / (fc.model.zeta if kk == "zeta" else 1.0)
+            r -= base_cols[kk] * dk
+        c["gain_alone"] = float(np.mean(1.0 - fb.unit_mse(fc, r) / np.maximum(um0, 1e-300)))
+    off = sorted((k for k in out if out[k]["resolved"] and out[k]["gain_alone"] >= MIN_GAIN),
+                 key=lambda k: -out[k]["gain_alone"])
+    res: dict[str, Any] = {"off": off, "summary": words(out, off), "changes": out}
     if refined:
         res["exact_scale"] = float(state.coef.get((NAME, "exact"), 1.0))
         res["refined"] = "Gauss-Newton: refit simulated exactly"
@@ -393,6 +410,7 @@ def parameter_error_step(fc, base_um):
     ref.round = 0
     ref.reason = _physical(fc, st)
     if ref.reason is None and not changes(fc, st)["off"]:
-        ref.reason = (f"no parameter's change is resolved (beyond {N_SE:g} jackknife standard errors): "
-                      "the parameters trade off against each other")
+        ref.reason = (f"no parameter's change is both resolved (beyond {N_SE:g} jackknife standard errors) "
+                      f"and worth {100 * MIN_GAIN:g} % of the error alone: the parameters only trade off "
+                      "against each other")
     return ref, spring
