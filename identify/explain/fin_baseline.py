@@ -20,12 +20,14 @@ into folds.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from ..errors import RecordingError
 from ..fin.sampling import decimate, interpolate, steps_for
-from ..physics.structural import FinTerm, fin_catalogue, fin_term
+from ..physics.structural import FinTerm, fin_catalogue
+from .fin_parameters import fin_term, own_mode, parameter_error_step, refit_with, spanned
 from .search import MAX_FOLDS, MAX_P, MIN_GAIN, Trial, sign_flip_p, solve_normal
 
 #: Statistical units (blocks of the record).
@@ -59,6 +61,7 @@ class FinSim:
     b_tip: np.ndarray
     node_rows: dict
     output_terms: list = field(default_factory=list)
+    hinge: Any = None                # Eq. 3 parameters (refitted by parameter_error)
 
 
 class FinContext:
@@ -107,6 +110,10 @@ class FinContext:
         edge = max(int(EDGE_SHARE * self.n), 20)
         self.keep = np.zeros(self.n, bool)
         self.keep[edge:self.n - edge] = True
+        # the baseline's own time-step error, fitted out (explain.fin_stepping)
+        from .fin_stepping import correction
+        self.step_correction = correction(self, self.keep)
+        self.y_sim = self.y_sim + self.step_correction
         r0 = (self.y_rec - self.y_sim)[self.keep]
         self.scale = 1.0 / np.maximum(np.sqrt(np.mean(r0 ** 2, axis=0)), 1e-300)
         nk = int(self.keep.sum())
@@ -125,7 +132,7 @@ class FinContext:
 
     def baseline_sim(self) -> FinSim:
         m = self.model
-        return FinSim(m.M, m.C, m.Ks, m.e, m.b_tip, dict(self.node_rows))
+        return FinSim(m.M, m.C, m.Ks, m.e, m.b_tip, dict(self.node_rows), hinge=self.hinge)
 
     def _simulate(self, sim: FinSim):
         from dataclasses import replace
@@ -137,12 +144,13 @@ class FinContext:
         # Events are not located: a split step sets the stiff constraint
         # modes ringing in the acceleration (average acceleration keeps all
         # of it), and the tangent model below is that of the uniform step.
-        return simulate(model, self.hinge, lambda t: F, self.h, self.n_steps, outputs=R, locate_events=False)
+        hinge = self.hinge if sim.hinge is None else sim.hinge
+        return simulate(model, hinge, lambda t: F, self.h, self.n_steps, outputs=R, locate_events=False)
 
     def simulate(self, sim: FinSim) -> np.ndarray:
         """Processed (samples × 2) response of ``sim``, output terms applied."""
         res = self._simulate(sim)
-        y = self.process(res.y[:, 0], res.ydd[:, 0])
+        y = self.process(res.y[:, 0], res.ydd[:, 0]) + self.step_correction
         for name, coef, nl in sim.output_terms:
             if name == "unmodelled_mode":
                 y = y + coef["residue"] * self.mode_column(*nl)
@@ -416,7 +424,7 @@ def try_term(fc, current: list, name: str, cur_um) -> Trial:
     st = fit(fc, terms)
     tr = _trial(name, st, unit_mse(fc, heldout(fc, terms)), cur_um)
     tr.at_edge = at_edge
-    tr.reason = _validity(term, st, name)
+    tr.reason = _validity(term, st, name) or own_mode(fc, name, nl)
     return tr
 
 
@@ -452,9 +460,15 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
     cur: list = []
     cur_um = base_um
     steps: list = []
-    rounds = []
-    for i in range(max_terms):
-        have = {n for n, _ in cur}
+    # The model's own parameters first (explain.fin_parameters), the
+    # physics search on top of them.
+    pe, spring = parameter_error_step(fc, base_um)
+    rounds = [[pe] + ([spring] if spring is not None else [])]
+    if pe.accepted:
+        steps.append(pe)
+        cur, cur_um = list(pe.model.terms), pe.unit_mse
+    for i in range(len(rounds), len(rounds) + max_terms):
+        have = {n for n, _ in cur} | spanned(cur)
         trials = [try_term(fc, cur, name, cur_um) for name in fin_catalogue() if name not in have]
         for t in trials:
             t.round = i
@@ -466,6 +480,7 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
         steps.append(best)
         cur = list(best.model.terms)
         cur_um = best.unit_mse
+    cur = refit_with(fc, cur)        # parameter_error refined jointly with the physics on top
     final, kept, dropped = _eliminate(fc, cur, steps)
     taken = {t.term for t in kept} | {t.term for t, _ in dropped}
     refused: dict = {}
