@@ -142,7 +142,10 @@ class FinContext:
     def simulate(self, sim: FinSim) -> np.ndarray:
         """Processed (samples × 2) response of ``sim``, output terms applied."""
         res = self._simulate(sim)
-        y = self.process(res.y[:, 0], res.ydd[:, 0])
+        return self.simulate_outputs(self.process(res.y[:, 0], res.ydd[:, 0]), sim)
+
+    def simulate_outputs(self, y, sim: FinSim) -> np.ndarray:
+        """The processed response ``y`` with ``sim``'s output terms applied."""
         for name, coef, nl in sim.output_terms:
             if name == "unmodelled_mode":
                 y = y + coef["residue"] * self.mode_column(*nl)
@@ -436,6 +439,9 @@ class FinResult:
     trials: list                 # forward rounds
     rejected: list               # (Trial, reason)
     base_unit: np.ndarray
+    #: The context the final model was scored on: ``fc`` itself, or the fin
+    #: linearised about a refined model (explain.fin_refine.Linearised).
+    lin: FinContext | None = None
 
 
 def explain_fin(rec, spec, *, max_terms=4, model=None) -> FinResult:
@@ -453,11 +459,13 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
     cur_um = base_um
     steps: list = []
     rounds = []
+    ctx = fc        # the linearisation point: the baseline, or the refined current model
     for i in range(max_terms):
         have = {n for n, _ in cur}
-        trials = [try_term(fc, cur, name, cur_um) for name in fin_catalogue() if name not in have]
+        trials = [try_term(ctx, cur, name, cur_um) for name in fin_catalogue() if name not in have]
         for t in trials:
             t.round = i
+        _refine(fc, ctx, trials, cur_um)
         rounds.append(trials)
         ok = [t for t in trials if t.accepted]
         if not ok:
@@ -466,7 +474,9 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
         steps.append(best)
         cur = list(best.model.terms)
         cur_um = best.unit_mse
-    final, kept, dropped = _eliminate(fc, cur, steps)
+        from .fin_refine import full
+        ctx = full(getattr(best, "ctx", ctx))
+    final, kept, dropped = _eliminate(ctx, cur, steps)
     taken = {t.term for t in kept} | {t.term for t, _ in dropped}
     refused: dict = {}
     for trials in rounds:
@@ -475,7 +485,21 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
                     and (t.term not in refused or t.gain > refused[t.term].gain)):
                 refused[t.term] = t
     rejected = dropped + [(t, t.why_not) for t in sorted(refused.values(), key=lambda t: -t.gain)]
-    return FinResult(fc, final, kept, rounds, rejected, base_um)
+    return FinResult(fc, final, kept, rounds, rejected, base_um, ctx)
+
+
+def _refine(fc, ctx, trials, cur_um):
+    """Gauss–Newton refinement by re-simulation of the round's leading
+    candidates (explain.fin_refine): each is then scored at its own
+    refined optimum."""
+    from .fin_refine import refine_round
+
+    def rescore(lin, st):
+        name = st.terms[-1][0]
+        tr = _trial(name, st, unit_mse(lin, heldout(lin, st.terms)), cur_um)
+        tr.reason = _validity(fin_term(name), st, name)
+        return tr
+    refine_round(fc, ctx, trials, cur_um, rescore)
 
 
 def _eliminate(fc, terms, found):

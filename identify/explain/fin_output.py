@@ -166,6 +166,9 @@ def build(res: fb.FinResult) -> dict:
                      "nrmse": _nrmse_of(fc, fc.y_sim), "nrmse_heldout": heldout_nrmse(fc, [])},
         "findings": [], "units": {"displacement": "m", "acceleration": "m/s^2"}}
     final_terms = res.final.terms
+    # findings and the final model are scored where the final model was fitted
+    # (the fin linearised about a refined model: explain.fin_refine)
+    fc = res.lin if res.lin is not None else res.fc
     for tr in res.steps:
         name = tr.term
         item = next(x for x in final_terms if x[0] == name)
@@ -186,7 +189,8 @@ def build(res: fb.FinResult) -> dict:
             "physics": physics_name(name), "term": name, "evidence": text,
             "where": where(fc, before, final_terms), "parameters": params,
             "heldout_nrmse_before": heldout_nrmse(fc, before), "heldout_nrmse_after": heldout_nrmse(fc, final_terms),
-            "heldout_gain": tr.gain, "p_value": tr.p, "t": tr.t})
+            "heldout_gain": tr.gain, "p_value": tr.p, "t": tr.t,
+            "refinement_iterations": _refined_iterations(res, k, name)})
     out["rejected"] = [{"physics": physics_name(t.term), "term": t.term, "reason": why, "heldout_gain": t.gain,
                         "p_value": t.p} for t, why in res.rejected]
     final = {"terms": [physics_name(n) for n, _ in final_terms],
@@ -203,6 +207,15 @@ def build(res: fb.FinResult) -> dict:
                    f"sign-flip test over the blocks gives p <= {MAX_P:g}, and its parameters are physical; "
                    f"every finding must survive removal from the final model by the same rule")
     return out
+
+
+def _refined_iterations(res, k, name) -> int:
+    """Re-simulations the Gauss–Newton refinement took for the finding's
+    forward trial (explain.fin_refine; 0: its first-order fit held)."""
+    for t in res.trials[k] if 0 <= k < len(res.trials) else []:
+        if t.term == name:
+            return int(getattr(t, "refined", {}).get("iterations", 0))
+    return 0
 
 
 def _first_order_nrmse(fc, state):
