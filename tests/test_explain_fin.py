@@ -265,6 +265,32 @@ def test_a_users_fin_term_joins_the_fin_search():
         res = explain_fin(rec, spec(mb))
     finally:
         unregister("my_spring")
-    first = {t.term: t for t in res.trials[0]}
-    assert first["my_spring"].gain == pytest.approx(first["interface_stiffness"].gain, rel=1e-6)
+    # same first-order gain (the built-in spring can also be refined by
+    # re-simulation, explain.fin_refine; the user's term has no fin_simulate)
+    first = {t.term: getattr(t, "refined", {}).get("first_order_gain", t.gain) for t in res.trials[0]}
+    assert first["my_spring"] == pytest.approx(first["interface_stiffness"], rel=1e-6)
     assert [t.term for t in res.steps] == ["interface_stiffness"]
+
+
+def test_a_large_hinge_line_spring_is_refined_by_re_simulation():
+    """A spring of 25 % of K2 (the in-gap hinge mode moves ~12 %): the
+    first-order estimate along the baseline trajectory is far off (it was
+    11.3 for 15.3 N·m/rad); the Gauss–Newton refinement by re-simulation
+    (explain.fin_refine) takes it to the truth within 2 % and the re-simulated
+    final model reproduces the recording near its noise."""
+    s = spec(6)
+    rec = fin_recording(s, "interface_stiffness", 0.25, seed=1, drive=Drive(duration_s=DURATION_S))
+    res = explain_fin(rec, s)
+    d = build(res)
+    assert [f["physics"] for f in d["findings"]] == ["interface_stiffness"]
+    f = d["findings"][0]
+    truth = 0.25 * s.hinge.K2
+    assert f["parameters"]["k_interface"] == pytest.approx(truth, rel=0.02)
+    assert 2 <= f["refinement_iterations"] <= 6
+    first = next(t for t in res.trials[0] if t.term == "interface_stiffness")
+    k1 = first.refined["first_order_coef"][("interface_stiffness", "k_interface")]
+    assert abs(k1 - truth) > 0.1 * truth          # first order alone would not do
+    assert f["heldout_gain"] >= 0.5 and f["p_value"] <= 0.01
+    fin = d["final"]
+    assert fin["response_simulated"]
+    assert fin["response_nrmse"]["displacement"] < 0.05 * d["baseline"]["nrmse"]["displacement"]

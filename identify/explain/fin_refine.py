@@ -36,8 +36,10 @@ from .fin_baseline import CHANNELS, FinContext, FinModelState, design, fit
 #: this share of it (in the scaled misfit's norm).
 STEP_TOL = 2e-3
 #: The first-order fit holds when one exact re-simulation's misfit (sum of
-#: squares) is within this share of the improvement it claimed.
-LINEAR_TOL = 0.1
+#: squares) is within this share of the misfit first order predicts would
+#: remain: the rule's own MIN_GAIN, so what first order gets wrong could not
+#: pass the rule as a next finding (nor hide one).
+LINEAR_TOL = 0.03
 #: Candidates refined: first-order gain at least this share of the round's best.
 REFINE_SHARE = 0.5
 #: At most this many re-simulations per candidate.
@@ -135,10 +137,9 @@ def refine(base: FinContext, ctx: FinContext, state: FinModelState):
     or None when the first-order fit holds (or a term cannot be simulated).
 
     The first re-simulation checks the first-order fit: when the exactly
-    simulated misfit is within LINEAR_TOL of the claimed improvement of the
-    misfit the first-order one predicts, the columns are linear enough and
-    the candidate keeps its first-order fit (the 1–4 % cases; no tangent
-    pass is spent on them)."""
+    simulated misfit is within LINEAR_TOL of the misfit first order predicts
+    would remain, the columns are linear enough and the candidate keeps its
+    first-order fit (no tangent pass is spent on it)."""
     terms = list(state.terms)
     try:
         lin = Linearised(base, state)
@@ -147,8 +148,8 @@ def refine(base: FinContext, ctx: FinContext, state: FinModelState):
     X0, names = design(ctx, terms)
     th0 = np.array([state.coef[k] for k in names])
     r_pred = ctx.r0 - X0 @ th0
-    claimed = float(ctx.r0 @ ctx.r0 - r_pred @ r_pred)
-    if abs(lin.misfit_ss() - float(r_pred @ r_pred)) <= LINEAR_TOL * max(claimed, 0.0):
+    left = float(r_pred @ r_pred)
+    if abs(lin.misfit_ss() - left) <= LINEAR_TOL * left:
         return None
     st = state
     it = 1
