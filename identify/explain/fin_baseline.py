@@ -111,8 +111,11 @@ class FinContext:
         self.keep = np.zeros(self.n, bool)
         self.keep[edge:self.n - edge] = True
         # the baseline's own time-step error, fitted out (explain.fin_stepping)
-        from .fin_stepping import correction
-        self.step_correction = correction(self, self.keep)
+        # (d kept: explain.fin_refine refits its coefficient for a refined model)
+        from .fin_stepping import coefficient, step_error
+        self.step_error = step_error(self)
+        self.step_coefficient = coefficient(self.step_error, self.y_rec - self.y_sim, self.keep)
+        self.step_correction = self.step_coefficient * self.step_error
         self.y_sim = self.y_sim + self.step_correction
         r0 = (self.y_rec - self.y_sim)[self.keep]
         self.scale = 1.0 / np.maximum(np.sqrt(np.mean(r0 ** 2, axis=0)), 1e-300)
@@ -150,7 +153,11 @@ class FinContext:
     def simulate(self, sim: FinSim) -> np.ndarray:
         """Processed (samples × 2) response of ``sim``, output terms applied."""
         res = self._simulate(sim)
-        y = self.process(res.y[:, 0], res.ydd[:, 0]) + self.step_correction
+        return self.simulate_outputs(self.process(res.y[:, 0], res.ydd[:, 0]) + self.step_correction, sim)
+
+    def simulate_outputs(self, y, sim: FinSim) -> np.ndarray:
+        """The processed response ``y`` (the baseline's time-step correction
+        included) with ``sim``'s output terms applied."""
         for name, coef, nl in sim.output_terms:
             if name == "unmodelled_mode":
                 y = y + coef["residue"] * self.mode_column(*nl)
@@ -444,6 +451,9 @@ class FinResult:
     trials: list                 # forward rounds
     rejected: list               # (Trial, reason)
     base_unit: np.ndarray
+    #: The context the final model was scored on: ``fc`` itself, or the fin
+    #: linearised about a refined model (explain.fin_refine.Linearised).
+    lin: FinContext | None = None
 
 
 def explain_fin(rec, spec, *, max_terms=4, model=None) -> FinResult:
@@ -467,21 +477,31 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
     if pe.accepted:
         steps.append(pe)
         cur, cur_um = list(pe.model.terms), pe.unit_mse
+    ctx = fc        # the linearisation point: the baseline, or the refined current model
     for i in range(len(rounds), len(rounds) + max_terms):
         have = {n for n, _ in cur} | spanned(cur)
-        trials = [try_term(fc, cur, name, cur_um) for name in fin_catalogue() if name not in have]
+        trials = [try_term(ctx, cur, name, cur_um) for name in fin_catalogue() if name not in have]
         for t in trials:
             t.round = i
+        _refine(fc, ctx, trials, cur_um)
         rounds.append(trials)
         ok = [t for t in trials if t.accepted]
         if not ok:
             break
-        best = max(ok, key=lambda t: t.gain)
+        # a tie up to rounding (two entries with the same column, e.g. a
+        # user's term and a built-in one) goes to the earlier catalogue entry
+        top = max(t.gain for t in ok)
+        best = next(t for t in ok if t.gain >= top - 1e-9 * abs(top))
         steps.append(best)
         cur = list(best.model.terms)
         cur_um = best.unit_mse
-    cur = refit_with(fc, cur)        # parameter_error refined jointly with the physics on top
-    final, kept, dropped = _eliminate(fc, cur, steps)
+        from .fin_refine import full
+        ctx = full(getattr(best, "ctx", ctx))
+    # parameter_error refined jointly with the physics on top (the search's
+    # candidates on top of a parameter_error are not re-simulated:
+    # explain.fin_refine.refine, so ctx is then the baseline)
+    cur = refit_with(ctx, cur)
+    final, kept, dropped = _eliminate(ctx, cur, steps)
     taken = {t.term for t in kept} | {t.term for t, _ in dropped}
     refused: dict = {}
     for trials in rounds:
@@ -490,7 +510,21 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
                     and (t.term not in refused or t.gain > refused[t.term].gain)):
                 refused[t.term] = t
     rejected = dropped + [(t, t.why_not) for t in sorted(refused.values(), key=lambda t: -t.gain)]
-    return FinResult(fc, final, kept, rounds, rejected, base_um)
+    return FinResult(fc, final, kept, rounds, rejected, base_um, ctx)
+
+
+def _refine(fc, ctx, trials, cur_um):
+    """Gauss–Newton refinement by re-simulation of the round's leading
+    candidates (explain.fin_refine): each is then scored at its own
+    refined optimum."""
+    from .fin_refine import refine_round
+
+    def rescore(lin, st):
+        name = st.terms[-1][0]
+        tr = _trial(name, st, unit_mse(lin, heldout(lin, st.terms)), cur_um)
+        tr.reason = _validity(fin_term(name), st, name) or own_mode(lin, name, dict(st.terms)[name])
+        return tr
+    refine_round(fc, ctx, trials, cur_um, rescore)
 
 
 def _eliminate(fc, terms, found):

@@ -383,9 +383,15 @@ def _physical(fc, state) -> str | None:
 def parameter_error_step(fc, base_um):
     """The parameter_error trial against the baseline (its reason set when
     it is no finding), and the trial of the spring it was compared with
-    (or None). First order decides whether it is worth refining and
-    whether the spring, the simpler, does as well; the refined refit is
-    then scored by the rule and its changes named."""
+    (or None). First order decides whether it is worth refining; the
+    refit is then refined by Gauss-Newton and compared with the spring,
+    the simpler, at ITS refined optimum (explain.fin_refine: a large spring,
+    25 % of K2, moves the hinge's switching instants and its first-order
+    column is poor, so the refit would beat a first-order spring only by
+    taking up that linearisation error; both compared at their own optimum,
+    as the search compares its candidates); if the spring does as well it
+    is reported instead, otherwise the refit is scored by the rule and its
+    changes named."""
     from . import fin_baseline as fb
     terms = [(NAME, None)]
     st = fb.fit(fc, terms)
@@ -393,21 +399,24 @@ def parameter_error_step(fc, base_um):
     tr.round = 0
     if not (tr.gain >= MIN_GAIN and tr.p <= MAX_P):
         return tr, None
-    spring = fb.try_term(fc, [], "interface_stiffness", base_um)
-    spring.round = 0
-    if spring.accepted:
-        over = fb._trial(NAME, st, tr.unit_mse, spring.unit_mse)
-        if not (over.gain >= MIN_GAIN and over.p <= MAX_P):
-            k = spring.model.coef.get(("interface_stiffness", "k_interface"), 0.0)
-            tr.reason = (f"the refit is one hinge-line spring ({k:+.4g} N·m/rad on φ: K1, K2, K3 alike): "
-                         f"refitting all eight parameters lowers the held-out error by only "
-                         f"{100 * over.gain:.1f} % more than interface_stiffness alone (p = {over.p:.2g})")
-            return tr, spring
     nl = refine(fc, {k: st.coef[(NAME, k)] for k in ALL})
     terms = [(NAME, nl)]
     st = fb.fit(fc, terms)
     ref = fb._trial(NAME, st, fb.unit_mse(fc, fb.heldout(fc, terms)), base_um)
     ref.round = 0
+    spring = fb.try_term(fc, [], "interface_stiffness", base_um)
+    spring.round = 0
+    tried = [spring]
+    fb._refine(fc, fc, tried, base_um)
+    spring = tried[0]
+    if spring.accepted:
+        over = fb._trial(NAME, st, ref.unit_mse, spring.unit_mse)
+        if not (over.gain >= MIN_GAIN and over.p <= MAX_P):
+            k = spring.model.coef.get(("interface_stiffness", "k_interface"), 0.0)
+            ref.reason = (f"the refit is one hinge-line spring ({k:+.4g} N·m/rad on φ: K1, K2, K3 alike): "
+                          f"refitting all eight parameters lowers the held-out error by only "
+                          f"{100 * over.gain:.1f} % more than interface_stiffness alone (p = {over.p:.2g})")
+            return ref, spring
     ref.reason = _physical(fc, st)
     if ref.reason is None and not changes(fc, st)["off"]:
         ref.reason = (f"no parameter's change is both resolved (beyond {N_SE:g} jackknife standard errors) "

@@ -61,13 +61,22 @@ def step_error(fc) -> np.ndarray:
     return fc.process(res.y[:, 0], res.ydd[:, 0]) - fc.y_sim
 
 
-def correction(fc, keep: np.ndarray) -> np.ndarray:
-    """c·d, c fitted on the kept samples (each channel scaled by the
-    uncorrected misfit, as the comparison scales them)."""
-    d = step_error(fc)
-    r = fc.y_rec - fc.y_sim
+def coefficient(d: np.ndarray, r: np.ndarray, keep: np.ndarray) -> float:
+    """The step error's coefficient in the misfit ``r`` (uncorrected), fitted
+    on the kept samples (each channel scaled by that misfit, as the
+    comparison scales them), clipped to [0, 1]."""
     s = 1.0 / np.maximum(np.sqrt(np.mean(r[keep] ** 2, axis=0)), 1e-300)
     dd, rr = (d[keep] * s).ravel(), (r[keep] * s).ravel()
     c = float(dd @ rr / max(float(dd @ dd), 1e-300))
-    fc.step_coefficient = float(np.clip(c, 0.0, 1.0))
+    return float(np.clip(c, 0.0, 1.0))
+
+
+def correction(fc, keep: np.ndarray) -> np.ndarray:
+    """c·d for the baseline context ``fc`` (FinContext does this itself,
+    keeping d as ``fc.step_error``): c is fitted on the baseline's misfit,
+    where it also takes up a part of an effect the baseline lacks that
+    correlates with d (9 % on the rig's non-modal damper), so
+    explain.fin_refine refits it for every re-simulated model."""
+    d = step_error(fc)
+    fc.step_coefficient = coefficient(d, fc.y_rec - fc.y_sim, keep)
     return fc.step_coefficient * d
