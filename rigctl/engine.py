@@ -62,7 +62,7 @@ from .safety import (
     ramp,
     stall_deadline_s,
 )
-from .stream import RunWriter
+from .stream import RunWriter, StreamError
 
 __all__ = ["Engine", "Aborted", "MONITOR_PERIOD_S", "POLL_TIMEOUT_S", "tolerate_lost_terminal"]
 
@@ -535,6 +535,10 @@ class Engine:
                     self.fault(problem)
                 else:
                     self.trip("level", str(exc), EXIT_LEVEL, ramp_s=LIMIT_RAMP_S)
+            except StreamError as exc:
+                # the plan's own segment marks can meet a failed writer before
+                # the writer's callback has tripped: the same stream failure
+                self.trip("stream", str(exc), EXIT_STREAM, ramp_s=LIMIT_RAMP_S)
             except BaseException as exc:
                 self.trip("internal", f"{type(exc).__name__}: {exc}", EXIT_INTERNAL,
                           ramp_s=LIMIT_RAMP_S)

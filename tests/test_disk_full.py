@@ -116,6 +116,36 @@ def test_writer_stops_at_the_first_write_error(tmp_path):
         np.testing.assert_array_equal(g["channels/x"][()], np.repeat(np.arange(4), 256))
 
 
+def test_a_failed_writer_met_first_by_the_plan_is_still_exit_6(tmp_path):
+    # The writer's callback trips from a thread of its own, so the plan's next
+    # segment mark can meet the failed writer first (seen once in CI: exit 1,
+    # "internal: StreamError").  Here the plan meets it first, always.
+    msg = f"writing {tmp_path / 'RUN.h5'} failed: no space left on device; the file keeps ..."
+
+    def plan_meets_failed_writer():
+        time.sleep(0.3)                       # drive on, samples flowing
+        raise StreamError(msg)
+
+    sim = SimulatedRig(fast=True, options=SimOptions())
+    sim.start()
+    rig = Rig(sim.resources(), sensors=sensors_from_sim_config(sim.config), sim=sim)
+    w = Watcher(sim)
+    w.start()
+    try:
+        status, eng = execute(rig, load_plan("stepped-sine", dict(PLAN), simulated=True),
+                              tmp_path / "RUN.h5", printer=lambda s: None,
+                              engine_hook=lambda e: setattr(e, "run_plan", plan_meets_failed_writer))
+        time.sleep(0.01)
+    finally:
+        w.stop.set()
+        w.join()
+        amp_enabled = bool(sim.amplifier.enabled)
+        rig.close()
+    assert status == EXIT_STREAM
+    assert eng.shutdown.trip.kind == "stream" and eng.shutdown.trip.message == msg
+    assert not w.on[-1] and amp_enabled is False
+
+
 # ---------------------------------------------------------------- a real small file system
 
 # A private mount namespace; without root, inside a user namespace of our own.
