@@ -64,3 +64,7 @@ def test_an_uncoupled_force_gives_a_corner_near_zero():
     (c,) = d["baseline"]["chain"]
     assert abs(c["corner_hz"]) < 0.002, c
     assert np.isfinite(d["baseline"]["nrmse"])
+    # noise around zero on the negative side is no corner to print
+    c["corner_hz"] = -4.2e-7
+    text = summary(d, "rec")
+    assert "force AC coupling none" in text and "AC coupling corner -" not in text

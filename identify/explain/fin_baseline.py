@@ -192,20 +192,29 @@ class FinContext:
         """Response to term ``name``'s extra load at nonlinear value ``nl``;
         every catalogue load is run in one pass of the tangent model (one
         column each) the first time one is asked for."""
-        from ..fin.tangent import respond
         key = (name, nl)
         if ("tangent", key) not in self._cols:
-            loads = {}
-            for tn, t in fin_catalogue().items():
-                for v, ld in t.fin_loads(self).items():
-                    loads[(tn, v)] = ld
-            names = list(loads)
-            d, a = respond(self.model, self.hinge, self.h, self.kinds,
-                           np.column_stack([loads[k][0] for k in names]),
-                           np.column_stack([loads[k][1] for k in names]))
-            for i, k in enumerate(names):
-                self._cols[("tangent", k)] = self.process(d[:, 0, i], a[:, 0, i])
+            self.tangent_pass()
         return self._cols[("tangent", key)]
+
+    def tangent_pass(self, want=None) -> None:
+        """One pass of the tangent model for the catalogue loads not yet
+        held (only those in ``want``, a set of (term, value), when given)."""
+        from ..fin.tangent import respond
+        loads = {}
+        for tn, t in fin_catalogue().items():
+            for v, ld in t.fin_loads(self).items():
+                k = (tn, v)
+                if (want is None or k in want) and ("tangent", k) not in self._cols:
+                    loads[k] = ld
+        if not loads:
+            return
+        names = list(loads)
+        d, a = respond(self.model, self.hinge, self.h, self.kinds,
+                       np.column_stack([loads[k][0] for k in names]),
+                       np.column_stack([loads[k][1] for k in names]))
+        for i, k in enumerate(names):
+            self._cols[("tangent", k)] = self.process(d[:, 0, i], a[:, 0, i])
 
     def mode_column(self, f_hz, zeta) -> np.ndarray:
         """Tip displacement and acceleration of a unit-residue mode driven by

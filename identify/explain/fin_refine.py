@@ -29,7 +29,6 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..physics.structural import fin_catalogue
 from .fin_baseline import CHANNELS, FinContext, FinModelState, design, fit
 from .fin_parameters import NAME as PARAMETER_ERROR
 from .fin_parameters import fin_term
@@ -116,20 +115,7 @@ class Linearised(FinContext):
         key = (name, nl)
         if ("tangent", key) not in self._cols:
             # every load the state's terms need, in one pass
-            from ..fin.tangent import respond
-            want = {(n, v) for n, v in self.state.terms} | {key}
-            loads = {}
-            for tn, t in fin_catalogue().items():
-                for v, ld in t.fin_loads(self).items():
-                    if (tn, v) in want and ("tangent", (tn, v)) not in self._cols:
-                        loads[(tn, v)] = ld
-            names = list(loads)
-            if names:
-                d, a = respond(self.model, self.hinge, self.h, self.kinds,
-                               np.column_stack([loads[k][0] for k in names]),
-                               np.column_stack([loads[k][1] for k in names]))
-                for i, k in enumerate(names):
-                    self._cols[("tangent", k)] = self.process(d[:, 0, i], a[:, 0, i])
+            self.tangent_pass({(n, v) for n, v in self.state.terms} | {key})
         return self._cols[("tangent", key)]
 
     def misfit_ss(self) -> float:

@@ -379,6 +379,14 @@ def _jsonable(params):
     return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in params.items()}
 
 
+def _corner_text(c: dict) -> str:
+    # A corner at or below zero is no coupling: a recording whose coupling
+    # was undone (rigctl) fits noise around zero, which is no corner to print.
+    if c["corner_hz"] <= 0:
+        return f"{c['channel']} AC coupling none (fitted corner {c['corner_hz']:.2g} Hz, not above zero)"
+    return f"{c['channel']} AC coupling corner {c['corner_hz']:.3g} Hz"
+
+
 def summary(d: dict, source: str) -> str:
     lines = [f"identify explain: {source}",
              f"baseline {'+'.join(d['baseline']['terms'])}: NRMSE {100 * d['baseline']['nrmse']:.2f} % "
@@ -386,7 +394,7 @@ def summary(d: dict, source: str) -> str:
     chain = d["baseline"].get("chain") or []
     if chain:
         lines.append("measurement chain (fitted with the baseline): " + "; ".join(
-            f"{c['channel']} AC coupling corner {c['corner_hz']:.3g} Hz" for c in chain))
+            _corner_text(c) for c in chain))
     for f in d["baseline"].get("form") or []:
         if f.get("term") == "stop_engagement":
             lines.append("stops (fitted with the baseline): share of each stiffness step rounded over "

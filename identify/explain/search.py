@@ -855,9 +855,6 @@ def _beat_decoys(pr, model, trials, cur_unit):
     for refine in sorted({_changes_elastic(lookup(t.term)) for t in passed}):
         b, name = -np.inf, None
         for d in DECOYS:
-            needs = lookup(d).needs
-            if needs is not None and needs not in model.terms:
-                continue
             m = model.copy()
             m.terms.append(d)
             m = fit(pr, m, refine_breaks=refine)
@@ -930,11 +927,7 @@ def _explain(rec, *, baseline, max_terms, workers) -> Result:
     model = model.copy()
     chain = coupling_terms(pr)
     model.terms = [t for t in model.terms if t not in chain] + chain
-    for cols in pr.ctx.chain_cols.values():
-        for k in cols:
-            model.coef.pop(k, None)
-            model.fixed.pop(k, None)
-    model = fit(pr, model)
+    model = fit(pr, _without_coefs(model, {k for cols in pr.ctx.chain_cols.values() for k in cols}))
     odd = implausible_chain(pr, model)
     if odd:
         model.terms = [t for t in model.terms if t not in odd]
