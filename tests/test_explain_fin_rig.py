@@ -123,10 +123,10 @@ def test_a_non_modal_damper_is_named_with_its_size(tmp_path_factory):
     assert f["heldout_gain"] >= 0.2 and f["p_value"] <= 0.01
 
 
-@pytest.mark.xfail(strict=True, reason="open (issue 13): after the finnull + finrefine merge the refinement "
-                   "reaches its 6-simulation cap and the damper is placed at the leading tip corner "
-                   "(node 1023) instead of the trailing one (1033); finrefine alone found 1033")
 def test_a_non_modal_damper_is_placed_at_its_node(tmp_path_factory):
+    """The node is chosen at first order along the baseline's trajectory
+    (the leading tip corner, 1023) and searched again at the refined model
+    (the trailing one, where the rig has it)."""
     d = _explained(tmp_path_factory, "damper")
     from identify.fin.geometry import build_fin
     assert d["findings"][0]["parameters"]["node"] == int(build_fin().tip_b[-1])   # the rig's tip_trailing corner
