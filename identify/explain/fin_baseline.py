@@ -27,8 +27,9 @@ import numpy as np
 from ..errors import RecordingError
 from ..fin.sampling import decimate, interpolate, steps_for
 from ..physics.structural import FinTerm, fin_catalogue
+from .fin_parameters import NAME as PARAMETER_ERROR
 from .fin_parameters import fin_term, own_mode, parameter_error_step, refit_with, spanned
-from .search import MAX_FOLDS, MAX_P, MIN_GAIN, Trial, sign_flip_p, solve_normal
+from .search import MAX_FOLDS, MAX_P, MIN_GAIN, Trial, sign_flip_p, solve_downdated, solve_normal
 
 #: Statistical units (blocks of the record).
 N_BLOCKS = 16
@@ -45,6 +46,8 @@ FORCE_SNR_POWER = 1e4
 HIGHPASS_HZ = 5.0
 #: Samples left out at each end (filter edges), share of the record.
 EDGE_SHARE = 0.02
+#: A truncated mode is searched up to this multiple of the analysis band's top.
+MODE_ABOVE_BAND = 4.0
 #: Damping ratios tried at the best frequency of a truncated mode.
 MODE_DAMPING = (0.005, 0.01, 0.02, 0.05)
 CHANNELS = ("displacement", "acceleration")
@@ -352,7 +355,7 @@ def heldout(fc, terms):
     for k in range(fc.n_folds):
         te = fc.fold == k
         Xt = X[te]
-        th = solve_normal(A - Xt.T @ Xt, b - Xt.T @ r[te])
+        th = solve_downdated(A, b, Xt.T @ Xt, Xt.T @ r[te])
         out[te] = r[te] - Xt @ th
     return out
 
@@ -394,7 +397,10 @@ def _search_mode(fc, have):
     damping ratio, refined between its neighbours, then its damping ratio."""
     from scipy import optimize
     grid = [float(f) for f in fin_term("unmodelled_mode").fin_grid or ()]
-    grid = [f for f in grid if f < fc.lowpass_hz]
+    # A mode above the analysis band still shows in it: its flexibility
+    # and the rise towards its resonance (1/(1 − (f/f_m)²): 6 % at the band's
+    # top for a mode at 4x the band, the limit searched).
+    grid = [f for f in grid if f < MODE_ABOVE_BAND * fc.lowpass_hz]
     cost = _profiled_mode_cost(fc, have)
     z0 = 0.02
     costs = [cost(f, z0) for f in grid]
@@ -510,7 +516,24 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
     # candidates on top of a parameter_error are not re-simulated:
     # explain.fin_refine.refine, so ctx is then the baseline)
     cur = refit_with(ctx, cur)
+    superseded = None
+    if len(steps) > 1 and steps[0].term == PARAMETER_ERROR:
+        alone = _physics_alone(fc, steps[1:], base_um)
+        if alone is not None:
+            cur2, found2, ctx2 = alone
+            over = _trial(PARAMETER_ERROR, steps[0].model, unit_mse(ctx, heldout(ctx, cur)),
+                          unit_mse(ctx2, heldout(ctx2, cur2)))
+            if not (over.gain >= MIN_GAIN and over.p <= MAX_P):
+                names = ", ".join(t.term for t in found2)
+                how = (f"with the parameter changes kept the held-out error is {-100 * over.gain:.0f} % higher"
+                       if over.gain <= 0 else f"keeping the parameter changes lowers the held-out error by "
+                       f"only {100 * over.gain:.1f} % more (p = {over.p:.2g})")
+                superseded = (steps[0], f"the physics found on top of it ({names}), searched again without it, "
+                              f"explains the recording as well: {how}")
+                cur, steps, ctx = cur2, found2, ctx2
     final, kept, dropped = _eliminate(ctx, cur, steps)
+    if superseded is not None:
+        dropped = [superseded] + dropped
     taken = {t.term for t in kept} | {t.term for t, _ in dropped}
     refused: dict = {}
     for trials in rounds:
@@ -520,6 +543,31 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
                 refused[t.term] = t
     rejected = dropped + [(t, t.why_not) for t in sorted(refused.values(), key=lambda t: -t.gain)]
     return FinResult(fc, final, kept, rounds, rejected, base_um, ctx)
+
+
+def _physics_alone(fc, found, base_um):
+    """The physics found on top of a parameter_error (``found``, in order),
+    searched again from the baseline without it: each entry's nonlinear
+    value searched and its fit refined as in a forward round. A candidate
+    on top of a parameter_error keeps its first-order fit and the value
+    chosen there (the rig's non-modal damper: its node at first order on
+    top of a ζ change, 1022, where alone and refined it is at 1033, with
+    a third of the held-out error). Returns (terms, trials, context), or
+    None when an entry does not pass the rule on its own."""
+    from .fin_refine import full
+    cur: list = []
+    cur_um, ctx, trials = base_um, fc, []
+    for t in found:
+        tried = [try_term(ctx, cur, t.term, cur_um)]
+        tried[0].round = t.round
+        _refine(fc, ctx, tried, cur_um)
+        tr = tried[0]
+        if not tr.accepted:
+            return None
+        trials.append(tr)
+        cur, cur_um = list(tr.model.terms), tr.unit_mse
+        ctx = full(getattr(tr, "ctx", ctx))
+    return cur, trials, ctx
 
 
 def _refine(fc, ctx, trials, cur_um):

@@ -275,7 +275,7 @@ def fold_coefs(fc, state) -> list[dict]:
     coefficient: the errors are those of the changes at the refit (the
     'exact' column is nearly the sensitivities' own combination there)."""
     from .fin_baseline import design
-    from .search import solve_normal
+    from .search import solve_downdated
     X, names = design(fc, state.terms)
     r = fc.r0
     if (NAME, "exact") in names:
@@ -288,7 +288,7 @@ def fold_coefs(fc, state) -> list[dict]:
     for k in range(fc.n_folds):
         te = fc.fold == k
         Xt = X[te]
-        th = solve_normal(A - Xt.T @ Xt, b - Xt.T @ r[te])
+        th = solve_downdated(A, b, Xt.T @ Xt, Xt.T @ r[te])
         out.append({nk: float(v) for nk, v in zip(names, th)})
     return out
 

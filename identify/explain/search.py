@@ -247,6 +247,29 @@ def solve_normal(A, b):
     return np.linalg.solve(An, b / d) / d
 
 
+#: A column is held at zero in a fold's fit when the training folds hold
+#: less than this share of its energy (its sum of squares).
+DOWNDATE_FLOOR = 1e-6
+
+
+def solve_downdated(A, b, At, bt):
+    """The fit without a fold: normal equations ``A − At``, ``b − bt``. A
+    column the training folds (almost) do not hold - a sensitivity that
+    lives where only the held-out fold goes, e.g. beyond a stop reached
+    once - is held at zero for this fold: its downdated diagonal is then
+    rounding, and solving it predicted the held-out fold 10^10 times its
+    size (a held-out gain of −10^9 on the rig's damper recording)."""
+    At_ = A - At
+    d = np.diag(At_)
+    live = d > DOWNDATE_FLOOR * np.maximum(np.diag(A), 1e-300)
+    if live.all():
+        return solve_normal(At_, b - bt)
+    th = np.zeros(len(d))
+    if live.any():
+        th[live] = solve_normal(At_[np.ix_(live, live)], (b - bt)[live])
+    return th
+
+
 def fit(pr: Prepared, model: Model, *, refine_breaks=False) -> Model:
     """Fit the coefficients (and the free-play break points) on all data.
 
@@ -370,7 +393,7 @@ def heldout_fit(pr: Prepared, model: Model):
     for k in range(pr.n_folds):
         te = pr.fold == k
         Xt = X[te]
-        theta = solve_normal(A - Xw[te].T @ Xt, b - Xw[te].T @ y[te])
+        theta = solve_downdated(A, b, Xw[te].T @ Xt, Xw[te].T @ y[te])
         r[te] = y[te] - Xt @ theta
         folds.append({**fixed, **{names[i]: float(v) for i, v in zip(free, theta)}})
     return r, folds
