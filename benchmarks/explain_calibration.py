@@ -762,6 +762,15 @@ def write_csv(rows, path):
     os.replace(tmp, path)
 
 
+def read_rows(paths) -> list:
+    """The rows of saved per-recording CSVs (``--summary``), in order."""
+    rows = []
+    for path in paths:
+        with open(path, newline="") as fh:
+            rows += list(csv.DictReader(fh))
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--population", choices=("own", "form"), default="own",
@@ -793,11 +802,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     sys.stdout.reconfigure(line_buffering=True)
     if args.summary:
-        rows = []
-        for path in args.summary:
-            with open(path, newline="") as fh:
-                rows += list(csv.DictReader(fh))
-        summarize(rows)
+        summarize(read_rows(args.summary))
         return 0
     form = args.population == "form"
     n = args.n if args.n is not None else (160 if form else 360)

@@ -67,7 +67,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 import argparse  # noqa: E402
-import csv  # noqa: E402
 import multiprocessing as mp  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -83,7 +82,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "fixtures"))
 
-from explain_calibration import rate, write_csv  # noqa: E402
+from explain_calibration import rate, read_rows, write_csv  # noqa: E402
 from make_fin_recordings import CASES, spec  # noqa: E402
 
 from identify.explain.fin_baseline import explain_fin  # noqa: E402
@@ -363,11 +362,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     sys.stdout.reconfigure(line_buffering=True)
     if a.summary:
-        rows = []
-        for p in a.summary:
-            with open(p, newline="") as fh:
-                rows += list(csv.DictReader(fh))
-        summarize(rows)
+        summarize(read_rows(a.summary))
         return 0
     specs = plan(a.n, a.seed, a.null_share)
     if a.only:
