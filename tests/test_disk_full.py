@@ -118,12 +118,13 @@ def test_writer_stops_at_the_first_write_error(tmp_path):
 
 def test_a_failed_writer_met_first_by_the_plan_is_still_exit_6(tmp_path):
     # The writer's callback trips from a thread of its own, so the plan's next
-    # segment mark can meet the failed writer first (seen once in CI: exit 1,
-    # "internal: StreamError").  Here the plan meets it first, always.
+    # segment mark (the rest after a segment, begin_segment) can meet the
+    # failed writer first (seen once in CI: exit 1, "internal: StreamError").
+    # Here the plan meets it first, always: the first segment drives, then
+    # its rest raises what a failed writer raises, the drive still on.
     msg = f"writing {tmp_path / 'RUN.h5'} failed: no space left on device; the file keeps ..."
 
-    def plan_meets_failed_writer():
-        time.sleep(0.3)                       # drive on, samples flowing
+    def rest_meets_failed_writer(seg, n_segs):
         raise StreamError(msg)
 
     sim = SimulatedRig(fast=True, options=SimOptions())
@@ -134,8 +135,7 @@ def test_a_failed_writer_met_first_by_the_plan_is_still_exit_6(tmp_path):
     try:
         status, eng = execute(rig, load_plan("stepped-sine", dict(PLAN), simulated=True),
                               tmp_path / "RUN.h5", printer=lambda s: None,
-                              engine_hook=lambda e: setattr(e, "run_plan", plan_meets_failed_writer))
-        time.sleep(0.01)
+                              engine_hook=lambda e: setattr(e, "_rest", rest_meets_failed_writer))
     finally:
         w.stop.set()
         w.join()
@@ -143,7 +143,8 @@ def test_a_failed_writer_met_first_by_the_plan_is_still_exit_6(tmp_path):
         rig.close()
     assert status == EXIT_STREAM
     assert eng.shutdown.trip.kind == "stream" and eng.shutdown.trip.message == msg
-    assert not w.on[-1] and amp_enabled is False
+    assert any(w.on) and not w.on[-1], "the generator should have driven, then be off"
+    assert amp_enabled is False
 
 
 # ---------------------------------------------------------------- a real small file system

@@ -64,7 +64,10 @@ def test_an_uncoupled_force_gives_a_corner_near_zero():
     (c,) = d["baseline"]["chain"]
     assert abs(c["corner_hz"]) < 0.002, c
     assert np.isfinite(d["baseline"]["nrmse"])
-    # noise around zero on the negative side is no corner to print
-    c["corner_hz"] = -4.2e-7
-    text = summary(d, "rec")
-    assert "force AC coupling none" in text and "AC coupling corner -" not in text
+    # noise around zero, of either sign, is no corner to print; a real one is
+    for noise in (-4.2e-7, 4.2e-7):
+        c["corner_hz"] = noise
+        text = summary(d, "rec")
+        assert "force AC coupling none" in text and "AC coupling corner" not in text
+    c["corner_hz"] = 0.02
+    assert "force AC coupling corner 0.02 Hz" in summary(d, "rec")

@@ -48,9 +48,6 @@ RIGS = {
     # 25 % of K2: the in-gap hinge mode moves ~12 %; first order named it cubic_stiffness
     "iface25": ('[sim]\nstructure = "fin"\n[fin.interface_stiffness]\nenabled = true\n'
                 f'stiffness_nm_per_rad = {0.25 * K2!r}\n', 6, "10,400"),
-    # the rig's full fin against a 1 + 2 model: B's mode at 3.01 kHz is
-    # missing, above the ~1.6 kHz band the 10 Hz-3 kHz drive's force holds
-    "truncated": ('[sim]\nstructure = "fin"\n', 2, "10,3000"),
     "damper": ('[sim]\nstructure = "fin"\n[fin.nonproportional_damping]\nenabled = true\n'
                f'damping_n_s_per_m = {DAMPER_C!r}\nlocation = "tip_trailing"\n', 6, "10,400"),
 }
@@ -134,20 +131,3 @@ def test_a_non_modal_damper_is_placed_at_its_node(tmp_path_factory):
     from identify.fin.geometry import build_fin
     assert d["findings"][0]["parameters"]["node"] == int(build_fin().tip_b[-1])   # the rig's tip_trailing corner
 
-
-def test_a_truncated_mode_above_the_force_band_is_named_alone(tmp_path_factory):
-    """The mode is searched above the analysis band (up to 4x its top): it
-    shows there by its flexibility and the rise towards its resonance. The
-    frequency found lumps what the 1 + 2 reduction lacks above the band
-    (B's 3.01 kHz mode, its 3.42 kHz one shifted, a spurious 3.89 kHz one),
-    so only the band it must lie in is asserted, and the words say so."""
-    d = _explained(tmp_path_factory, "truncated")
-    names = [f["physics"] for f in d["findings"]]
-    assert names == ["unmodelled_mode"], names
-    f = d["findings"][0]
-    p = f["parameters"]
-    assert p["above_band"] is True and 2500.0 < p["frequency_hz"] < 6500.0, p
-    assert "above the analysis band" in f["evidence"]
-    assert f["heldout_gain"] >= 0.3 and f["p_value"] <= 0.01
-    before, after = f["heldout_nrmse_before"]["acceleration"], f["heldout_nrmse_after"]["acceleration"]
-    assert after < 0.25 * before, (before, after)

@@ -41,7 +41,17 @@ def test_a_column_both_parts_hold_is_solved_as_before():
 def test_the_floor_is_a_share_of_the_column_energy():
     X, y, _ = _problem()
     A, b = X.T @ X, X.T @ y
-    share = 0.5 * DOWNDATE_FLOOR
-    At = np.diag([0.0, 0.0, (1 - share) * A[2, 2]])
-    th = solve_downdated(A, b, At, np.zeros(3))
-    assert th[2] == 0.0
+    below = np.diag([0.0, 0.0, (1 - 0.5 * DOWNDATE_FLOOR) * A[2, 2]])
+    assert solve_downdated(A, b, below, np.zeros(3))[2] == 0.0
+    above = np.diag([0.0, 0.0, (1 - 2.0 * DOWNDATE_FLOOR) * A[2, 2]])
+    assert solve_downdated(A, b, above, np.zeros(3))[2] != 0.0
+
+
+def test_several_right_hand_sides():
+    X, y, _ = _problem()
+    te = np.arange(len(y)) >= len(y) // 2
+    Y = np.column_stack([y, 2 * y])
+    A, B = X.T @ X, X.T @ Y
+    th = solve_downdated(A, B, X[te].T @ X[te], X[te].T @ Y[te])
+    assert th.shape == (3, 2) and np.all(th[2] == 0.0)
+    np.testing.assert_allclose(th[:, 1], 2 * th[:, 0])

@@ -46,8 +46,6 @@ FORCE_SNR_POWER = 1e4
 HIGHPASS_HZ = 5.0
 #: Samples left out at each end (filter edges), share of the record.
 EDGE_SHARE = 0.02
-#: A truncated mode is searched up to this multiple of the analysis band's top.
-MODE_ABOVE_BAND = 4.0
 #: Damping ratios tried at the best frequency of a truncated mode.
 MODE_DAMPING = (0.005, 0.01, 0.02, 0.05)
 CHANNELS = ("displacement", "acceleration")
@@ -397,10 +395,7 @@ def _search_mode(fc, have):
     damping ratio, refined between its neighbours, then its damping ratio."""
     from scipy import optimize
     grid = [float(f) for f in fin_term("unmodelled_mode").fin_grid or ()]
-    # A mode above the analysis band still shows in it: its flexibility
-    # and the rise towards its resonance (1/(1 − (f/f_m)²): 6 % at the band's
-    # top for a mode at 4x the band, the limit searched).
-    grid = [f for f in grid if f < MODE_ABOVE_BAND * fc.lowpass_hz]
+    grid = [f for f in grid if f < fc.lowpass_hz]
     cost = _profiled_mode_cost(fc, have)
     z0 = 0.02
     costs = [cost(f, z0) for f in grid]
@@ -518,19 +513,25 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
     cur = refit_with(ctx, cur)
     superseded = None
     if len(steps) > 1 and steps[0].term == PARAMETER_ERROR:
-        alone = _physics_alone(fc, steps[1:], base_um)
+        alone = _physics_alone(fc, steps[1:], base_um, len(rounds))
         if alone is not None:
-            cur2, found2, ctx2 = alone
+            cur2, found2, ctx2, rounds2 = alone
             over = _trial(PARAMETER_ERROR, steps[0].model, unit_mse(ctx, heldout(ctx, cur)),
                           unit_mse(ctx2, heldout(ctx2, cur2)))
+            over.round = steps[0].round
             if not (over.gain >= MIN_GAIN and over.p <= MAX_P):
                 names = ", ".join(t.term for t in found2)
-                how = (f"with the parameter changes kept the held-out error is {-100 * over.gain:.0f} % higher"
-                       if over.gain <= 0 else f"keeping the parameter changes lowers the held-out error by "
-                       f"only {100 * over.gain:.1f} % more (p = {over.p:.2g})")
-                superseded = (steps[0], f"the physics found on top of it ({names}), searched again without it, "
+                if over.gain < MIN_GAIN:
+                    how = (f"keeping the parameter changes on top of it lowers the held-out error by "
+                           f"{100 * over.gain:.1f} % (the rule asks {100 * MIN_GAIN:g} %)")
+                else:
+                    how = (f"keeping the parameter changes on top of it lowers the held-out error by "
+                           f"{100 * over.gain:.1f} %, but not significantly (p = {over.p:.2g})")
+                # reported with its own figures: the gain of keeping it
+                superseded = (over, f"the physics found on top of it ({names}), searched again without it, "
                               f"explains the recording as well: {how}")
                 cur, steps, ctx = cur2, found2, ctx2
+                rounds = rounds + rounds2
     final, kept, dropped = _eliminate(ctx, cur, steps)
     if superseded is not None:
         dropped = [superseded] + dropped
@@ -545,29 +546,35 @@ def _explain_fin(rec, spec, max_terms, model) -> FinResult:
     return FinResult(fc, final, kept, rounds, rejected, base_um, ctx)
 
 
-def _physics_alone(fc, found, base_um):
+def _physics_alone(fc, found, base_um, first_round):
     """The physics found on top of a parameter_error (``found``, in order),
-    searched again from the baseline without it: each entry's nonlinear
-    value searched and its fit refined as in a forward round. A candidate
-    on top of a parameter_error keeps its first-order fit and the value
-    chosen there (the rig's non-modal damper: its node at first order on
-    top of a ζ change, 1022, where alone and refined it is at 1033, with
-    a third of the held-out error). Returns (terms, trials, context), or
-    None when an entry does not pass the rule on its own."""
+    searched again from the baseline without it: in each round every
+    catalogue entry is tried (values searched, the leaders refined) as in
+    a forward round, and the round must name the same entry next. A
+    candidate on top of a parameter_error keeps its first-order fit and
+    the value chosen there (the rig's non-modal damper: its node chosen on
+    top of a ζ change, 1022, where alone and refined it is at 1033, with a
+    third of the held-out error). Returns (terms, trials, context, rounds;
+    the rounds numbered from ``first_round``), or None when the search
+    alone goes another way."""
     from .fin_refine import full
     cur: list = []
-    cur_um, ctx, trials = base_um, fc, []
-    for t in found:
-        tried = [try_term(ctx, cur, t.term, cur_um)]
-        tried[0].round = t.round
+    cur_um, ctx, trials, rounds = base_um, fc, [], []
+    for k, t in enumerate(found):
+        have = {n for n, _ in cur}
+        tried = [try_term(ctx, cur, name, cur_um) for name in fin_catalogue() if name not in have]
+        for x in tried:
+            x.round = first_round + k
         _refine(fc, ctx, tried, cur_um)
-        tr = tried[0]
-        if not tr.accepted:
+        rounds.append(tried)
+        ok = [x for x in tried if x.accepted]
+        if not ok or max(ok, key=lambda x: x.gain).term != t.term:
             return None
+        tr = max(ok, key=lambda x: x.gain)
         trials.append(tr)
         cur, cur_um = list(tr.model.terms), tr.unit_mse
         ctx = full(getattr(tr, "ctx", ctx))
-    return cur, trials, ctx
+    return cur, trials, ctx, rounds
 
 
 def _refine(fc, ctx, trials, cur_um):

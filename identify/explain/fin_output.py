@@ -191,11 +191,6 @@ def build(res: fb.FinResult) -> dict:
                      f"{100 * others[0].gain:.1f} %")
         extra = fin_term(name).fin_evidence(params)
         text += "." + (f" It reads as {extra}." if extra else "")
-        if name == "unmodelled_mode" and params["frequency_hz"] > fc.lowpass_hz:
-            params["above_band"] = True
-            text += (f" The mode lies above the analysis band (which ends at {fc.lowpass_hz:.4g} Hz, where "
-                     "the force leaves its noise floor): it is seen there by its flexibility and the rise "
-                     "towards its resonance, so its frequency is less certain than one inside the band.")
         out["findings"].append({
             "physics": physics_name(name), "term": name, "evidence": text,
             "where": where(fc, before, final_terms), "parameters": params,

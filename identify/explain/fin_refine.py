@@ -181,7 +181,7 @@ def refine_round(base: FinContext, ctx: FinContext, trials: list, cur_um, rescor
     gain >= the rule's MIN_GAIN and at least REFINE_SHARE of the round's best
     (a candidate further behind would need a first-order error larger than
     most of its own effect to overtake). Each refined trial is re-scored by
-    ``rescore(lin, terms, state) -> Trial`` on its own linearisation, which
+    ``rescore(lin, state) -> Trial`` on its own linearisation, which
     it keeps as ``trial.ctx`` (the next round starts there)."""
     from .search import MIN_GAIN
     if not trials:
@@ -199,8 +199,8 @@ def refine_round(base: FinContext, ctx: FinContext, trials: list, cur_um, rescor
         if moved is not None:
             lin2, st2, iters2 = moved
             tr2 = rescore(lin2, st2)
-            iters += iters2
-            if tr2.gain > tr.gain:
+            iters += iters2                 # spent, whichever is kept
+            if (tr2.accepted, tr2.gain) > (tr.accepted, tr.gain):
                 lin, st, tr = lin2, st2, tr2
         tr.round, tr.at_edge = t.round, t.at_edge
         # Trial (explain.search) is shared with the single-DOF engine: the
@@ -230,7 +230,9 @@ def research_value(base: FinContext, lin: FinContext, state: FinModelState):
     terms = state.terms[:-1] + [(name, v2)]
     first = fit(lin, terms)
     out = refine(base, lin, first)
-    return (lin, first, 0) if out is None else out
+    # None: the re-simulation at the new value (one) matched its first-order
+    # fit on lin, so lin (linearised at the old value) stands for it
+    return (lin, first, 1) if out is None else out
 
 
 def full(lin: FinContext) -> FinContext:

@@ -379,11 +379,16 @@ def _jsonable(params):
     return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in params.items()}
 
 
+#: A fitted AC-coupling corner below this is no coupling [Hz]: sensors'
+#: corners are 0.001-5 Hz, and a recording whose coupling was undone
+#: (rigctl) fits noise around zero, of either sign.
+NO_CORNER_HZ = 1e-4
+
+
 def _corner_text(c: dict) -> str:
-    # A corner at or below zero is no coupling: a recording whose coupling
-    # was undone (rigctl) fits noise around zero, which is no corner to print.
-    if c["corner_hz"] <= 0:
-        return f"{c['channel']} AC coupling none (fitted corner {c['corner_hz']:.2g} Hz, not above zero)"
+    if c["corner_hz"] < NO_CORNER_HZ:
+        return (f"{c['channel']} AC coupling none (fitted corner {c['corner_hz']:.2g} Hz, below "
+                f"{NO_CORNER_HZ:g} Hz)")
     return f"{c['channel']} AC coupling corner {c['corner_hz']:.3g} Hz"
 
 

@@ -264,7 +264,7 @@ def solve_downdated(A, b, At, bt):
     live = d > DOWNDATE_FLOOR * np.maximum(np.diag(A), 1e-300)
     if live.all():
         return solve_normal(At_, b - bt)
-    th = np.zeros(len(d))
+    th = np.zeros((len(d),) + np.shape(b)[1:])
     if live.any():
         th[live] = solve_normal(At_[np.ix_(live, live)], (b - bt)[live])
     return th
