@@ -297,7 +297,7 @@ def build(result: ex.Result, *, response=None) -> dict:
     pr = result.prepared
     rot = pr.ctx.rotational
     base_r = ex.heldout_residuals(pr, result.baseline)
-    carried = _chain_coefs(pr) | ex.nuisance_coefs(pr, result.final) | ex.nuisance_coefs(pr, result.baseline)
+    carried = ex.chain_coefs(pr) | ex.nuisance_coefs(pr, result.final) | ex.nuisance_coefs(pr, result.baseline)
     out = {"baseline": {"terms": [physics_name(t) if t not in ("inertia", "offset", "linear_stiffness")
                                   else t for t in result.baseline.terms if not _carried(t)],
                         "parameters": {k: float(v) for k, v in result.baseline.coef.items()
@@ -367,12 +367,6 @@ def _carried(term: str) -> bool:
     """The recording's chain and the baseline's form nuisances: fitted
     with every model, never part of one written out."""
     return _chain(term) or _nuisance(term)
-
-
-def _chain_coefs(pr) -> set:
-    """Coefficients of the measurement chain's terms: the recording's, not
-    the model's (a model file must not carry them to another recording)."""
-    return {k for cols in pr.ctx.chain_cols.values() for k in cols}
 
 
 def _jsonable(params):

@@ -576,6 +576,12 @@ def nuisance_coefs(pr, model) -> set:
     return {k for t in model.terms if lookup(t).nuisance for k in cat.columns(t, pr.ctx)}
 
 
+def chain_coefs(pr) -> set:
+    """Coefficients of the measurement chain's terms: the recording's, not
+    the model's (a model file must not carry them to another recording)."""
+    return {k for cols in pr.ctx.chain_cols.values() for k in cols}
+
+
 def _without_coefs(model, names):
     m = model.copy()
     for k in names:
@@ -950,7 +956,7 @@ def _explain(rec, *, baseline, max_terms, workers) -> Result:
     model = model.copy()
     chain = coupling_terms(pr)
     model.terms = [t for t in model.terms if t not in chain] + chain
-    model = fit(pr, _without_coefs(model, {k for cols in pr.ctx.chain_cols.values() for k in cols}))
+    model = fit(pr, _without_coefs(model, chain_coefs(pr)))
     odd = implausible_chain(pr, model)
     if odd:
         model.terms = [t for t in model.terms if t not in odd]
